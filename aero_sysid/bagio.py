@@ -1,0 +1,126 @@
+"""Reading and writing rosbag2 (sqlite3 and mcap) with rosbags, no ROS install needed.
+
+Every fault becomes a :class:`~aero_sysid.errors.BagError` whose message names the bag and the
+problem. Writes are atomic: a bag is written into a hidden sibling directory and renamed into
+place only when it is complete, so an interrupted write never leaves something that looks whole.
+"""
+
+from contextlib import contextmanager
+import os
+from pathlib import Path
+import shutil
+from typing import Any, Collection, Iterator, Optional
+
+from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.rosbag2 import ReaderError, StoragePlugin, Writer, WriterError
+from rosbags.typesys import Stores, get_typestore
+
+from aero_sysid.errors import BagError
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+STORAGES = {'sqlite3': StoragePlugin.SQLITE3, 'mcap': StoragePlugin.MCAP}
+
+
+@contextmanager
+def open_bag(path: 'str | Path') -> Iterator[AnyReader]:
+    """Open a rosbag2 directory for reading; raises BagError naming the bag on any fault."""
+    p = Path(path)
+    if not p.exists():
+        raise BagError(f'{p}: no such bag')
+    if p.is_dir() and not (p / 'metadata.yaml').exists():
+        raise BagError(f'{p}: not a rosbag2 (no metadata.yaml; was the recorder killed?)')
+    try:
+        reader = AnyReader([p], default_typestore=TYPESTORE)
+        reader.open()
+    except (AnyReaderError, ReaderError, FileNotFoundError, OSError, ValueError, KeyError) as exc:
+        raise BagError(f'{p}: cannot open bag ({exc})') from None
+    try:
+        yield reader
+    finally:
+        reader.close()
+
+
+def bag_topics(path: 'str | Path') -> dict[str, str]:
+    """Topic name → message type of every connection in the bag."""
+    with open_bag(path) as reader:
+        return {c.topic: c.msgtype for c in reader.connections}
+
+
+def read_messages(path: 'str | Path', topics: Optional[Collection[str]] = None,
+                  require: Collection[str] = ()) -> Iterator[tuple[str, int, Any]]:
+    """Yield ``(topic, log_time_ns, message)`` in log-time order, deserialised.
+
+    ``topics`` limits what is read (None: everything); each topic in ``require`` must be present
+    or BagError is raised before anything is yielded. A message that cannot be deserialised, or a
+    storage that ends early (a truncated file), raises BagError naming the bag.
+    """
+    p = Path(path)
+    with open_bag(p) as reader:
+        present = {c.topic for c in reader.connections}
+        missing = sorted(set(require) - present)
+        if missing:
+            raise BagError(f'{p}: required topic(s) missing: {", ".join(missing)}')
+        conns = [c for c in reader.connections if topics is None or c.topic in topics]
+        if not conns:
+            return
+        try:
+            for conn, log_time, raw in reader.messages(connections=conns):
+                try:
+                    msg = reader.deserialize(raw, conn.msgtype)
+                except Exception as exc:  # noqa: BLE001 - any decoding fault is a bag fault
+                    raise BagError(f'{p}: cannot deserialise a {conn.msgtype} on {conn.topic} '
+                                   f'at {log_time} ns ({exc})') from None
+                yield conn.topic, log_time, msg
+        except (AnyReaderError, ReaderError, OSError, ValueError, KeyError, IndexError) as exc:
+            raise BagError(f'{p}: bag is truncated or corrupt ({exc})') from None
+
+
+class BagWriter:
+    """Atomic rosbag2 writer: ``with BagWriter(out, 'mcap') as w: w.write(topic, t_ns, msg)``.
+
+    The bag is written into ``.<name>.partial/<name>`` next to ``out`` and renamed to ``out`` when the
+    ``with`` block ends without an exception; on an exception the partial bag is removed. An
+    existing ``out`` is refused unless ``overwrite`` is set.
+    """
+
+    def __init__(self, out: 'str | Path', storage: str = 'mcap', *, overwrite: bool = False) -> None:
+        if storage not in STORAGES:
+            raise BagError(f'{out}: unknown storage {storage!r} (choose from {", ".join(STORAGES)})')
+        self.out = Path(out)
+        if self.out.exists() and not overwrite:
+            raise BagError(f'{self.out}: output exists (use --overwrite to replace it)')
+        self.storage = storage
+        self._staging = self.out.with_name(f'.{self.out.name}.partial')
+        self._partial = self._staging / self.out.name
+        self._writer: Optional[Writer] = None
+        self._connections: dict[str, Any] = {}
+
+    def __enter__(self) -> 'BagWriter':
+        if self._staging.exists():
+            shutil.rmtree(self._staging)
+        self._staging.mkdir(parents=True)
+        try:
+            self._writer = Writer(self._partial, version=9, storage_plugin=STORAGES[self.storage])
+            self._writer.open()
+        except (WriterError, OSError) as exc:
+            raise BagError(f'{self.out}: cannot create bag ({exc})') from None
+        return self
+
+    def write(self, topic: str, log_time_ns: int, msg: Any) -> None:
+        """Serialise ``msg`` (a rosbags typestore message) and append it on ``topic``."""
+        assert self._writer is not None, 'BagWriter used outside its with block'
+        conn = self._connections.get(topic)
+        if conn is None:
+            conn = self._writer.add_connection(topic, msg.__msgtype__, typestore=TYPESTORE)
+            self._connections[topic] = conn
+        self._writer.write(conn, int(log_time_ns), TYPESTORE.serialize_cdr(msg, msg.__msgtype__))
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        writer, self._writer = self._writer, None
+        if writer is not None:
+            writer.close()
+        if exc_type is None:
+            if self.out.exists():
+                shutil.rmtree(self.out)
+            os.replace(self._partial, self.out)
+        shutil.rmtree(self._staging, ignore_errors=True)
