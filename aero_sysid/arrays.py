@@ -34,9 +34,11 @@ class LabelledArray:
     cols: Optional[tuple[str, ...]] = None
 
     def __post_init__(self) -> None:
-        expected = (len(self.rows),) if self.cols is None else (len(self.rows), len(self.cols))
+        rows = len(self.rows)
+        expected = (rows,) if self.cols is None else (rows, len(self.cols))
         if np.shape(self.values) != expected:
-            raise ValueError(f'values of shape {np.shape(self.values)} do not match labels {expected}')
+            raise ValueError(f'values of shape {np.shape(self.values)} '
+                             f'do not match labels {expected}')
 
     def get(self, row: str, col: Optional[str] = None) -> float:
         """One element by name, e.g. ``get('Cm', 'alpha')`` for Cm_α."""
@@ -56,7 +58,8 @@ def encode(array: LabelledArray, types: MessageTypes) -> Any:
     """Build a Float64MultiArray message carrying ``array`` with its labelled layout."""
     values = np.ascontiguousarray(array.values, dtype=np.float64)
     if array.cols is None:
-        dims = [types.dimension(label=','.join(array.rows), size=len(array.rows), stride=len(array.rows))]
+        n_rows = len(array.rows)
+        dims = [types.dimension(label=','.join(array.rows), size=n_rows, stride=n_rows)]
     else:
         n_rows, n_cols = len(array.rows), len(array.cols)
         dims = [types.dimension(label=','.join(array.rows), size=n_rows, stride=n_rows * n_cols),

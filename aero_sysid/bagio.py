@@ -78,14 +78,16 @@ def read_messages(path: 'str | Path', topics: Optional[Collection[str]] = None,
 class BagWriter:
     """Atomic rosbag2 writer: ``with BagWriter(out, 'mcap') as w: w.write(topic, t_ns, msg)``.
 
-    The bag is written into ``.<name>.partial/<name>`` next to ``out`` and renamed to ``out`` when the
-    ``with`` block ends without an exception; on an exception the partial bag is removed. An
-    existing ``out`` is refused unless ``overwrite`` is set.
+    The bag is written into ``.<name>.partial/<name>`` next to ``out`` and renamed to ``out``
+    when the ``with`` block ends without an exception; on an exception the partial bag is
+    removed. An existing ``out`` is refused unless ``overwrite`` is set.
     """
 
-    def __init__(self, out: 'str | Path', storage: str = 'mcap', *, overwrite: bool = False) -> None:
+    def __init__(self, out: 'str | Path', storage: str = 'mcap', *,
+                 overwrite: bool = False) -> None:
         if storage not in STORAGES:
-            raise BagError(f'{out}: unknown storage {storage!r} (choose from {", ".join(STORAGES)})')
+            raise BagError(f'{out}: unknown storage {storage!r} '
+                           f'(choose from {", ".join(STORAGES)})')
         self.out = Path(out)
         if self.out.exists() and not overwrite:
             raise BagError(f'{self.out}: output exists (use --overwrite to replace it)')

@@ -14,11 +14,11 @@ from aero_sysid.errors import AeroSysidError
 # Subcommand name → module under aero_sysid.commands (imported only when that command runs,
 # so `aero-sysid simulate` does not pay for torch or rclpy).
 COMMANDS = {
-    'demo': ('demo', 'the main job on the shipped bags: identify, estimate, write figures and a summary'),
+    'demo': ('demo', 'the main job on the shipped bags: identify, estimate, figures, summary'),
     'simulate': ('simulate', 'fly the simulator and write a rosbag2 with the truth topics'),
     'make-bags': ('make_bags', 'regenerate every shipped bag in bags/ bit for bit'),
     'fit': ('fit', 'sample bags and train a network; write the model checkpoint'),
-    'replay': ('replay', 'run the estimator over a bag exactly as the node would; write a rosbag2'),
+    'replay': ('replay', 'run the estimator over a bag exactly as the node would; write a bag'),
     'lift-curve': ('lift_curve', "the paper's lift-curve example (section 4.1), with figures"),
     'rpv-study': ('rpv_study', "the paper's RPV study (section 4.2): network vs OLS vs truth"),
     'noise-sweep': ('noise_sweep', 'network vs OLS accuracy over noise levels 0x, 1x, 2x, 4x'),

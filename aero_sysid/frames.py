@@ -57,33 +57,24 @@ def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
 def matrix_to_quaternion(r: np.ndarray) -> np.ndarray:
     """Quaternion(s) ``(x, y, z, w)`` with w >= 0 of rotation matrix (matrices) (..., 3, 3)."""
     r = np.asarray(r, dtype=float)
-    trace = r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2]
-    # Shepperd's method, branch on the largest of (w, x, y, z) for accuracy.
-    cands = np.stack([trace, r[..., 0, 0], r[..., 1, 1], r[..., 2, 2]], -1)
-    k = np.argmax(cands, axis=-1)
-    q = np.empty(r.shape[:-2] + (4,))
-    m = r
-    s = np.sqrt(np.maximum(1.0 + 2.0 * np.take_along_axis(cands, k[..., None], -1)[..., 0] - trace, 1e-300))
-    for idx in range(4):
-        sel = k == idx
-        if not np.any(sel):
-            continue
-        ms, ss = m[sel], s[sel]
-        if idx == 0:
-            qs = [(ms[:, 2, 1] - ms[:, 1, 2]) / (2 * ss), (ms[:, 0, 2] - ms[:, 2, 0]) / (2 * ss),
-                  (ms[:, 1, 0] - ms[:, 0, 1]) / (2 * ss), ss / 2]
-        elif idx == 1:
-            qs = [ss / 2, (ms[:, 0, 1] + ms[:, 1, 0]) / (2 * ss), (ms[:, 0, 2] + ms[:, 2, 0]) / (2 * ss),
-                  (ms[:, 2, 1] - ms[:, 1, 2]) / (2 * ss)]
-        elif idx == 2:
-            qs = [(ms[:, 0, 1] + ms[:, 1, 0]) / (2 * ss), ss / 2, (ms[:, 1, 2] + ms[:, 2, 1]) / (2 * ss),
-                  (ms[:, 0, 2] - ms[:, 2, 0]) / (2 * ss)]
-        else:
-            qs = [(ms[:, 0, 2] + ms[:, 2, 0]) / (2 * ss), (ms[:, 1, 2] + ms[:, 2, 1]) / (2 * ss), ss / 2,
-                  (ms[:, 1, 0] - ms[:, 0, 1]) / (2 * ss)]
-        q[sel] = np.stack(qs, -1)
-    q = q * np.where(q[..., 3:4] < 0.0, -1.0, 1.0)
-    return q
+    m00, m11, m22 = r[..., 0, 0], r[..., 1, 1], r[..., 2, 2]
+    s01, s02, s12 = (r[..., 0, 1] + r[..., 1, 0], r[..., 0, 2] + r[..., 2, 0],
+                     r[..., 1, 2] + r[..., 2, 1])
+    d21, d02, d10 = (r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0],
+                     r[..., 1, 0] - r[..., 0, 1])
+    # Row k is 4·q_k·q for k = w, x, y, z; use the row with the largest |q_k| (Shepperd).
+    rows = np.stack([
+        np.stack([d21, d02, d10, 1.0 + m00 + m11 + m22], -1),
+        np.stack([1.0 + m00 - m11 - m22, s01, s02, d21], -1),
+        np.stack([s01, 1.0 - m00 + m11 - m22, s12, d02], -1),
+        np.stack([s02, s12, 1.0 - m00 - m11 + m22, d10], -1),
+    ], -2)
+    lead = np.stack([1.0 + m00 + m11 + m22, 1.0 + m00 - m11 - m22,
+                     1.0 - m00 + m11 - m22, 1.0 - m00 - m11 + m22], -1)
+    k = np.argmax(lead, axis=-1)
+    q = np.take_along_axis(rows, k[..., None, None], -2)[..., 0, :]
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return q * np.where(q[..., 3:4] < 0.0, -1.0, 1.0)
 
 
 def attitude_ned_frd(q_enu_flu: np.ndarray) -> np.ndarray:
@@ -114,8 +105,9 @@ def attitude_from_euler(phi: 'float | np.ndarray', theta: 'float | np.ndarray',
     cf, sf = np.cos(phi), np.sin(phi)
     ct, st = np.cos(theta), np.sin(theta)
     cp, sp = np.cos(psi), np.sin(psi)
+    one = np.ones_like(cp)
     return np.stack([
         np.stack([ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp], -1),
         np.stack([ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp], -1),
-        np.stack([-st * np.ones_like(cp), sf * ct * np.ones_like(cp), cf * ct * np.ones_like(cp)], -1),
+        np.stack([-st * one, sf * ct * one, cf * ct * one], -1),
     ], -2)

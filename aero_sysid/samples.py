@@ -36,7 +36,8 @@ class SampleSet:
         if n < 0:
             raise ValueError('stamps must be 1-D')
         if np.shape(self.inputs) != (n, len(self.input_names)):
-            raise ValueError(f'inputs shape {np.shape(self.inputs)} != ({n}, {len(self.input_names)})')
+            raise ValueError(f'inputs shape {np.shape(self.inputs)} != '
+                             f'({n}, {len(self.input_names)})')
         if np.shape(self.coefficients) != (n, len(self.coefficient_names)):
             raise ValueError(f'coefficients shape {np.shape(self.coefficients)} != '
                              f'({n}, {len(self.coefficient_names)})')
@@ -63,9 +64,10 @@ class SampleSet:
         missing += [n for n in outs if n not in self.coefficient_names]
         if missing:
             raise KeyError('not in this sample set: ' + ', '.join(missing))
-        return replace(self,
-                       inputs=self.inputs[:, [self.input_names.index(n) for n in ins]],
-                       coefficients=self.coefficients[:, [self.coefficient_names.index(n) for n in outs]],
+        in_idx = [self.input_names.index(n) for n in ins]
+        out_idx = [self.coefficient_names.index(n) for n in outs]
+        return replace(self, inputs=self.inputs[:, in_idx],
+                       coefficients=self.coefficients[:, out_idx],
                        input_names=ins, coefficient_names=outs)
 
     def subset(self, index: np.ndarray) -> 'SampleSet':
@@ -81,11 +83,13 @@ class SampleSet:
             raise ValueError('nothing to concatenate')
         first = sets[0]
         for s in sets[1:]:
-            if s.input_names != first.input_names or s.coefficient_names != first.coefficient_names:
+            names = (s.input_names, s.coefficient_names)
+            if names != (first.input_names, first.coefficient_names):
                 raise ValueError('sample sets have different input or coefficient names')
         weights = None
         if any(s.weights is not None for s in sets):
-            weights = np.concatenate([np.ones(len(s)) if s.weights is None else s.weights for s in sets])
+            weights = np.concatenate(
+                [np.ones(len(s)) if s.weights is None else s.weights for s in sets])
         return SampleSet(np.concatenate([s.stamps for s in sets]),
                          np.concatenate([s.inputs for s in sets]),
                          np.concatenate([s.coefficients for s in sets]),

@@ -47,7 +47,8 @@ class Vehicle:
             if value <= 0.0:
                 raise ConfigError(f'vehicle.{f.name} must be positive, got {value!r}')
         if self.air_density < 0.0:
-            raise ConfigError(f'vehicle.air_density must be >= 0 (0 = ISA), got {self.air_density!r}')
+            raise ConfigError('vehicle.air_density must be >= 0 (0 = ISA), '
+                              f'got {self.air_density!r}')
         if self.ixx * self.izz - self.ixz ** 2 <= 0.0:
             raise ConfigError('vehicle.ixz is too large: Ixx·Izz - Ixz² must be positive')
 
@@ -67,7 +68,8 @@ class Vehicle:
         names = [f.name for f in fields(cls)]
         missing = [n for n in names if n not in values and n != 'air_density']
         if missing:
-            raise ConfigError('vehicle parameter(s) missing: ' + ', '.join(f'vehicle.{n}' for n in missing))
+            listed = ', '.join(f'vehicle.{n}' for n in missing)
+            raise ConfigError(f'vehicle parameter(s) missing: {listed}')
         kwargs = {n: values[n] for n in names if n in values}
         for key, value in kwargs.items():
             if isinstance(value, int) and not isinstance(value, bool):

@@ -34,7 +34,8 @@ def test_bad_vehicle_values_are_refused_by_name(field, value, match):
 
 def test_missing_vehicle_key_is_named():
     with pytest.raises(ConfigError, match='vehicle.span'):
-        Vehicle.from_mapping(dict(mass=25.0, ixx=2.1, iyy=3.4, izz=5.2, ixz=0.1, wing_area=1.6, chord=0.45))
+        Vehicle.from_mapping(dict(mass=25.0, ixx=2.1, iyy=3.4, izz=5.2, ixz=0.1,
+                                  wing_area=1.6, chord=0.45))
 
 
 def test_parameter_block_merges_node_entries():
