@@ -1,10 +1,14 @@
 """ament_python build of aero_sysid (colcon build) and the pip route (pip install -e .)."""
 
 from glob import glob
+from pathlib import Path
 
 from setuptools import find_packages, setup
 
 package_name = 'aero_sysid'
+# Shipped rosbag2 flights: each bag is a directory (metadata.yaml + storage file).
+bag_files = [(f'share/{package_name}/bags/{bag.name}', sorted(glob(f'{bag}/*')))
+             for bag in sorted(Path('bags').iterdir()) if bag.is_dir()]
 
 setup(
     name=package_name,
@@ -15,8 +19,8 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
         ('share/' + package_name + '/launch', glob('launch/*.xml')),
-        ('share/' + package_name + '/bags', glob('bags/*.mcap') + glob('bags/*.json')),
-    ],
+        ('share/' + package_name + '/bags', glob('bags/*.json')),
+    ] + bag_files,
     install_requires=['setuptools'],
     zip_safe=True,
     maintainer='aero_sysid developers',

@@ -12,13 +12,16 @@ import shutil
 from typing import Any, Collection, Iterator, Optional
 
 from rosbags.highlevel import AnyReader, AnyReaderError
-from rosbags.rosbag2 import ReaderError, StoragePlugin, Writer, WriterError
+from rosbags.rosbag2 import (CompressionFormat, CompressionMode, ReaderError, StoragePlugin,
+                             Writer, WriterError)
 from rosbags.typesys import Stores, get_typestore
 
 from aero_sysid.errors import BagError
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 STORAGES = {'sqlite3': StoragePlugin.SQLITE3, 'mcap': StoragePlugin.MCAP}
+# 'zstd': mcap chunk compression, which every mcap reader (rosbag2's plugin too) decodes itself.
+COMPRESSIONS = ('none', 'zstd')
 
 
 @contextmanager
@@ -80,14 +83,21 @@ class BagWriter:
 
     The bag is written into ``.<name>.partial/<name>`` next to ``out`` and renamed to ``out``
     when the ``with`` block ends without an exception; on an exception the partial bag is
-    removed. An existing ``out`` is refused unless ``overwrite`` is set.
+    removed. An existing ``out`` is refused unless ``overwrite`` is set. ``compression='zstd'``
+    compresses the chunks of an mcap bag (sqlite3 has no such option).
     """
 
     def __init__(self, out: 'str | Path', storage: str = 'mcap', *,
-                 overwrite: bool = False) -> None:
+                 overwrite: bool = False, compression: str = 'none') -> None:
         if storage not in STORAGES:
             raise BagError(f'{out}: unknown storage {storage!r} '
                            f'(choose from {", ".join(STORAGES)})')
+        if compression not in COMPRESSIONS:
+            raise BagError(f'{out}: unknown compression {compression!r} '
+                           f'(choose from {", ".join(COMPRESSIONS)})')
+        if compression != 'none' and storage != 'mcap':
+            raise BagError(f'{out}: {compression} compression needs the mcap storage')
+        self.compression = compression
         self.out = Path(out)
         if self.out.exists() and not overwrite:
             raise BagError(f'{self.out}: output exists (use --overwrite to replace it)')
@@ -103,6 +113,8 @@ class BagWriter:
         self._staging.mkdir(parents=True)
         try:
             self._writer = Writer(self._partial, version=9, storage_plugin=STORAGES[self.storage])
+            if self.compression == 'zstd':
+                self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
             self._writer.open()
         except (WriterError, OSError) as exc:
             raise BagError(f'{self.out}: cannot create bag ({exc})') from None
