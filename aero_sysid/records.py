@@ -1,0 +1,169 @@
+"""Incoming messages → validated, frame-converted records; per-topic stamp checks.
+
+Messages are duck-typed: rclpy messages and rosbags typestore messages have the same attribute
+names, so both are accepted. Every fault is an :class:`~aero_sysid.errors.InvalidMessage` whose
+``reason`` is a counter key and whose ``detail`` names the topic, field or joint; nothing else
+escapes :func:`parse`.
+
+A record is the stamp (integer ns, exact) and a flat float vector whose layout per kind is given
+by :data:`FIELDS`. Vectors are converted from REP-103 base_link (FLU) to aerospace body axes (FRD)
+here, once, with :mod:`aero_sysid.frames`.
+"""
+
+from dataclasses import dataclass
+import math
+import operator
+from typing import Any, Sequence
+
+import numpy as np
+
+from aero_sysid import frames
+from aero_sysid.errors import InvalidMessage
+
+KINDS = ('imu', 'odom', 'controls', 'air_velocity', 'thrust')
+
+# Layout of Record.values per kind (controls: the required control names, in order).
+FIELDS = {
+    'imu': ('p', 'q', 'r', 'fx', 'fy', 'fz'),    # body rates rad/s, specific force m/s², FRD
+    'odom': ('altitude', 'u', 'v', 'w'),         # altitude MSL m; ground velocity m/s, FRD
+    'air_velocity': ('u', 'v', 'w'),             # air-relative velocity m/s, FRD
+    'thrust': ('X', 'Y', 'Z', 'L', 'M', 'N'),    # propulsive force N, moment N·m about CG, FRD
+}
+
+NS_PER_S = 1_000_000_000
+MAX_SEC = 2**31 - 1  # builtin_interfaces/Time.sec is an int32
+
+
+@dataclass(frozen=True)
+class Record:
+    """One validated message: ``stamp_ns`` (header stamp, ns) and ``values`` laid out per kind."""
+
+    kind: str
+    stamp_ns: int
+    values: np.ndarray  # (n_fields,)
+
+
+def parse(kind: str, msg: Any, control_names: Sequence[str] = ()) -> Record:
+    """Validate one message of ``kind`` and convert it to a :class:`Record`.
+
+    ``control_names`` are the JointState names the controls record must carry (in that order).
+    Raises :class:`InvalidMessage` (and nothing else) for any unusable message: reasons
+    'malformed', 'bad_stamp', 'zero_stamp', 'nan', 'zero_quaternion', 'joint_mismatch',
+    'missing_control'.
+    """
+    try:
+        stamp = stamp_ns(msg.header.stamp)
+        if kind == 'imu':
+            values = np.concatenate([
+                frames.flu_to_frd(_vector(msg.angular_velocity, 'angular_velocity')),
+                frames.flu_to_frd(_vector(msg.linear_acceleration, 'linear_acceleration'))])
+        elif kind == 'odom':
+            _check_quaternion(msg.pose.pose.orientation, 'pose.pose.orientation')
+            altitude = _finite(msg.pose.pose.position.z, 'pose.pose.position.z')
+            velocity = frames.flu_to_frd(_vector(msg.twist.twist.linear, 'twist.twist.linear'))
+            values = np.concatenate([[altitude], velocity])
+        elif kind == 'controls':
+            values = _joint_positions(msg.name, msg.position, control_names)
+        elif kind == 'air_velocity':
+            values = frames.flu_to_frd(_vector(msg.vector, 'vector'))
+        elif kind == 'thrust':
+            values = np.concatenate([
+                frames.flu_to_frd(_vector(msg.wrench.force, 'wrench.force')),
+                frames.flu_to_frd(_vector(msg.wrench.torque, 'wrench.torque'))])
+        else:
+            raise ValueError(f'unknown message kind {kind!r} (expected one of {", ".join(KINDS)})')
+    except InvalidMessage:
+        raise
+    except (AttributeError, TypeError, ValueError, OverflowError, IndexError, KeyError) as exc:
+        raise InvalidMessage('malformed', f'{type(exc).__name__}: {exc}') from None
+    return Record(kind, stamp, values)
+
+
+def stamp_ns(stamp: Any) -> int:
+    """Integer nanoseconds of a ``builtin_interfaces/Time``; rejects zero and invalid stamps."""
+    sec, nanosec = operator.index(stamp.sec), operator.index(stamp.nanosec)  # ints only
+    if not 0 <= sec <= MAX_SEC or not 0 <= nanosec < NS_PER_S:
+        raise InvalidMessage('bad_stamp', f'header.stamp sec={sec} nanosec={nanosec}')
+    if sec == 0 and nanosec == 0:
+        raise InvalidMessage('zero_stamp', 'header.stamp is zero (clock not set?)')
+    return sec * NS_PER_S + nanosec
+
+
+def _finite(value: Any, name: str) -> float:
+    if isinstance(value, (str, bytes)):
+        raise TypeError(f'{name} is a {type(value).__name__}, not a number')
+    number = float(value)
+    if not math.isfinite(number):
+        raise InvalidMessage('nan', f'{name} is {number}')
+    return number
+
+
+def _vector(v: Any, name: str) -> np.ndarray:
+    return np.array([_finite(v.x, f'{name}.x'), _finite(v.y, f'{name}.y'),
+                     _finite(v.z, f'{name}.z')])
+
+
+def _check_quaternion(q: Any, name: str) -> None:
+    """Finite and non-zero (a non-unit quaternion is fine: it is normalised where used)."""
+    xyzw = np.array([_finite(q.x, f'{name}.x'), _finite(q.y, f'{name}.y'),
+                     _finite(q.z, f'{name}.z'), _finite(q.w, f'{name}.w')])
+    if np.linalg.norm(xyzw) < frames.MIN_QUATERNION_NORM:
+        raise InvalidMessage('zero_quaternion', f'{name} has zero norm')
+
+
+def _joint_positions(names: Sequence[Any], positions: Sequence[Any],
+                     required: Sequence[str]) -> np.ndarray:
+    names = list(names)
+    positions = list(positions)
+    if len(names) != len(positions):
+        raise InvalidMessage('joint_mismatch',
+                             f'{len(names)} names but {len(positions)} positions')
+    index: dict[str, int] = {}
+    for i, name in enumerate(names):
+        if name in index:
+            raise InvalidMessage('joint_mismatch', f'joint {name!r} appears twice')
+        index[name] = i
+    values = np.empty(len(required))
+    for k, name in enumerate(required):
+        if name not in index:
+            have = ', '.join(str(n) for n in names) or 'none'
+            raise InvalidMessage('missing_control', f'no joint {name!r} (joints: {have})')
+        values[k] = _finite(positions[index[name]], f'position of joint {name!r}')
+    return values
+
+
+class StampGuard:
+    """Per-topic stamp order and a bound on stamps ahead of the newest accepted one.
+
+    ``check`` raises :class:`InvalidMessage` with reason 'out_of_order' (older than the previous
+    accepted stamp on the same topic), 'duplicate' (equal to it) or 'future' (more than
+    ``max_future_ns`` ahead of the newest stamp accepted on any topic); ``accept`` records it.
+    """
+
+    def __init__(self, max_future_ns: int) -> None:
+        self.max_future_ns = int(max_future_ns)
+        self._last: dict[str, int] = {}
+        self._newest: 'int | None' = None
+
+    def check(self, kind: str, stamp: int) -> None:
+        """Raise InvalidMessage if ``stamp`` may not be accepted on ``kind`` now."""
+        last = self._last.get(kind)
+        if last is not None and stamp < last:
+            raise InvalidMessage('out_of_order', f'stamp {stamp / NS_PER_S:.9f} s is older than '
+                                 f'the previous {last / NS_PER_S:.9f} s')
+        if last is not None and stamp == last:
+            raise InvalidMessage('duplicate', f'stamp {stamp / NS_PER_S:.9f} s repeated')
+        if self._newest is not None and stamp - self._newest > self.max_future_ns:
+            raise InvalidMessage('future', f'stamp {stamp / NS_PER_S:.9f} s is '
+                                 f'{(stamp - self._newest) / NS_PER_S:.3f} s ahead of the newest '
+                                 'accepted stamp')
+
+    def accept(self, kind: str, stamp: int) -> None:
+        """Record ``stamp`` as the latest accepted one on ``kind``."""
+        self._last[kind] = stamp
+        self._newest = stamp if self._newest is None else max(self._newest, stamp)
+
+    def reset(self) -> None:
+        """Forget every stamp (after a clock jump)."""
+        self._last.clear()
+        self._newest = None

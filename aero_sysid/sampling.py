@@ -1,0 +1,451 @@
+"""The coefficient sampler: flight-data messages in, (model inputs, measured coefficients) out.
+
+:class:`CoefficientSampler` is the streaming form a node feeds message by message (rclpy or
+rosbags messages, duck-typed); :func:`sample_bag` runs it over a recorded bag in log-time order.
+The pipeline: :mod:`~aero_sysid.records` (validation, FLU → FRD) → :mod:`~aero_sysid.alignment`
+(stamps onto the IMU clock) → air-data limits → :mod:`~aero_sysid.differentiation` (ṗ, q̇, ṙ, α̇)
+→ :mod:`~aero_sysid.kinematics` (inputs and coefficients). A bad message or sample is counted in
+:attr:`CoefficientSampler.counters` under its reason, never raised.
+"""
+
+from collections import Counter
+from dataclasses import dataclass, replace
+import math
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, Mapping, Optional, Sequence
+
+import numpy as np
+
+from aero_sysid import kinematics
+from aero_sysid.alignment import AlignedState, INTERPOLATIONS, StampAligner
+from aero_sysid.arrays import decode
+from aero_sysid.bagio import bag_topics, read_messages
+from aero_sysid.differentiation import MODES, StreamingDifferentiator
+from aero_sysid.errors import BagError, ConfigError, InvalidMessage
+from aero_sysid.records import KINDS, NS_PER_S, StampGuard, parse
+from aero_sysid.samples import (ALL_COEFFICIENTS, CONTROL_INPUTS, DEFAULT_COEFFICIENTS,
+                                DEFAULT_INPUTS, KINEMATIC_INPUTS, SampleSet)
+from aero_sysid.vehicle import Vehicle
+
+DEFAULT_TOPICS = {kind: kind for kind in KINDS}
+TRUTH_TOPICS = ('truth/coefficients', 'truth/derivatives', 'truth/inputs')
+
+
+@dataclass(frozen=True)
+class SamplerConfig:
+    """What the sampler computes and what it rejects (SI units, angles in rad).
+
+    ``inputs``/``coefficients``: names (see :mod:`aero_sysid.samples`); a control input is read
+    from the JointState of the same name. ``differentiator``: 'causal' (no delay, live) or
+    'centred' (``(window - 1) / 2`` samples of delay, offline); ``window`` (odd, samples) and
+    ``order`` (polynomial degree) of the Savitzky–Golay fit. ``interpolation`` of the slower
+    streams onto the IMU stamps: 'linear' or 'cubic' (more accurate, one more record of
+    latency; see :mod:`aero_sysid.alignment`). ``max_gap``: s between a sample and the
+    records interpolated onto it (also the largest gap a differentiator window spans);
+    ``max_future``: s a stamp may lead the newest accepted one; ``max_wait``: s of data time a
+    sample waits for a silent stream. Samples below ``min_airspeed`` (m/s) or
+    ``min_dynamic_pressure`` (Pa), or beyond ``max_alpha``/``max_beta``, are dropped.
+    ``with_coefficients=False``: inputs only (differentiation only if 'alpha_dot_hat' is an input).
+    ``use_air_velocity``/``use_thrust``: require the optional topic (True), ignore it (False), or
+    use it from its first message on (None).
+    """
+
+    inputs: tuple[str, ...] = DEFAULT_INPUTS
+    coefficients: tuple[str, ...] = DEFAULT_COEFFICIENTS
+    differentiator: str = 'causal'
+    # 11 samples, cubic: on the shipped 100 Hz baseline flight the centred Cm error is 6e-4
+    # noise-free (a quadratic over 9 samples: 2e-3) with NRMS 0.05 under realistic noise.
+    window: int = 11
+    order: int = 3
+    interpolation: str = 'linear'
+    max_gap: float = 0.1
+    max_future: float = 5.0
+    max_wait: float = 1.0
+    min_airspeed: float = 5.0
+    max_alpha: float = math.radians(45.0)
+    max_beta: float = math.radians(30.0)
+    min_dynamic_pressure: float = 10.0
+    with_coefficients: bool = True
+    use_air_velocity: Optional[bool] = None
+    use_thrust: Optional[bool] = None
+
+    def __post_init__(self) -> None:
+        for name in ('inputs', 'coefficients'):
+            value = getattr(self, name)
+            if isinstance(value, str) or not all(isinstance(v, str) for v in value):
+                raise ConfigError(f'sampler.{name} must be a list of names, got {value!r}')
+            object.__setattr__(self, name, tuple(value))
+        _check_names('inputs', self.inputs, KINEMATIC_INPUTS + CONTROL_INPUTS)
+        _check_names('coefficients', self.coefficients, ALL_COEFFICIENTS)
+        if self.differentiator not in MODES:
+            raise ConfigError(f'sampler.differentiator must be one of {", ".join(MODES)}, '
+                              f'got {self.differentiator!r}')
+        if self.interpolation not in INTERPOLATIONS:
+            raise ConfigError(f'sampler.interpolation must be one of {", ".join(INTERPOLATIONS)}, '
+                              f'got {self.interpolation!r}')
+        for name in ('window', 'order'):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool):
+                raise ConfigError(f'sampler.{name} must be an integer, got {value!r}')
+        if self.order < 1:
+            raise ConfigError(f'sampler.order must be >= 1 to give a slope, got {self.order}')
+        if self.window % 2 == 0 or self.window < self.order + 2:
+            raise ConfigError(f'sampler.window must be odd and >= order + 2 = {self.order + 2}, '
+                              f'got {self.window}')
+        positive = ('max_gap', 'max_future', 'max_wait', 'min_airspeed', 'max_alpha', 'max_beta')
+        for name in positive + ('min_dynamic_pressure',):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or isinstance(value, bool) \
+                    or not math.isfinite(value) or value < 0 or (name in positive and value == 0):
+                raise ConfigError(f'sampler.{name} must be a finite number > 0'
+                                  f'{" (or 0)" if name not in positive else ""}, got {value!r}')
+        if self.max_alpha > math.pi or self.max_beta > math.pi / 2:
+            raise ConfigError('sampler.max_alpha must be <= pi and sampler.max_beta <= pi/2')
+        for name in ('with_coefficients', 'use_air_velocity', 'use_thrust'):
+            value = getattr(self, name)
+            if not (isinstance(value, bool) or (value is None and name != 'with_coefficients')):
+                raise ConfigError(f'sampler.{name} must be true or false, got {value!r}')
+        if self.with_coefficients and not self.coefficients:
+            raise ConfigError('sampler.coefficients is empty')
+
+    @property
+    def control_names(self) -> tuple[str, ...]:
+        """The inputs read from the controls JointState, in input order."""
+        return tuple(n for n in self.inputs if n not in KINEMATIC_INPUTS)
+
+    @property
+    def differentiates(self) -> bool:
+        """Whether samples need ṗ, q̇, ṙ or α̇ (and so carry the differentiator's delay)."""
+        return self.with_coefficients or 'alpha_dot_hat' in self.inputs
+
+
+def _check_names(field: str, names: tuple[str, ...], known: tuple[str, ...]) -> None:
+    if not names and field == 'inputs':
+        raise ConfigError('sampler.inputs is empty')
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        raise ConfigError(f'sampler.{field}: unknown name(s) {", ".join(unknown)} '
+                          f'(known: {", ".join(known)})')
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise ConfigError(f'sampler.{field}: repeated name(s) {", ".join(repeated)}')
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One sample at the IMU ``stamp`` (s): inputs (n_in,) and coefficients (n_out,) or None."""
+
+    stamp: float
+    inputs: np.ndarray
+    coefficients: Optional[np.ndarray]
+
+
+@dataclass(frozen=True)
+class _AirData:
+    airspeed: float      # m/s
+    alpha: float         # rad
+    beta: float          # rad
+    dynamic_pressure: float  # Pa
+
+
+class CoefficientSampler:
+    """Streaming inverse kinematics over duck-typed ROS messages.
+
+    Feed every message with :meth:`add` (kind: 'imu', 'odom', 'controls', 'air_velocity',
+    'thrust'); it returns the samples that became complete, in stamp order. Faults are counted
+    in :attr:`counters` (reason → count; also 'accepted_<kind>', 'ignored_<kind>', 'samples',
+    'resets') with the latest message per reason in :attr:`last_detail`.
+    """
+
+    def __init__(self, vehicle: Vehicle, config: SamplerConfig = SamplerConfig()) -> None:
+        self.vehicle = vehicle
+        self.config = config
+        self.input_names: tuple[str, ...] = config.inputs
+        self.coefficient_names: tuple[str, ...] = (
+            config.coefficients if config.with_coefficients else ())
+        self._counters: Counter[str] = Counter()
+        self._details: dict[str, str] = {}
+        self.counters: Mapping[str, int] = MappingProxyType(self._counters)
+        self.last_detail: Mapping[str, str] = MappingProxyType(self._details)
+        self._controls = config.control_names
+        optional = {'air_velocity': config.use_air_velocity,
+                    'thrust': config.use_thrust if config.with_coefficients else False}
+        required = ['odom'] + (['controls'] if self._controls else [])
+        self._kinds = {'imu', *required, *(k for k, use in optional.items() if use is not False)}
+        self._guard = StampGuard(int(round(config.max_future * NS_PER_S)))
+        self._aligner = StampAligner(required, optional, config.max_gap, config.max_wait,
+                                     self._drop, config.interpolation)
+        self._differentiator: Optional[StreamingDifferentiator] = None
+        if config.differentiates:
+            self._differentiator = StreamingDifferentiator(
+                config.window, config.order, config.differentiator,
+                int(round(config.max_gap * NS_PER_S)), self._drop)
+
+    @property
+    def delay_samples(self) -> int:
+        """Sample periods the differentiator holds a sample back (0: causal or none)."""
+        return self._differentiator.lag if self._differentiator is not None else 0
+
+    @property
+    def delay(self) -> float:
+        """Latency (s) the differentiator adds: delay_samples × the recent IMU sample period.
+
+        0.0 when it adds none; NaN while the period is not yet known (fewer than two samples).
+        """
+        if self._differentiator is None or self.delay_samples == 0:
+            return 0.0
+        return self.delay_samples * self._differentiator.recent_period()
+
+    def add(self, kind: str, msg: Any) -> list[Sample]:
+        """Take one message of ``kind``; return the samples it completed (possibly none).
+
+        A bad message is counted and dropped, never raised. Raises ValueError only for a
+        ``kind`` that is not one of :data:`aero_sysid.records.KINDS` (a programming error).
+        """
+        if kind not in KINDS:
+            raise ValueError(f'unknown message kind {kind!r} (expected one of {", ".join(KINDS)})')
+        if kind not in self._kinds:
+            self._counters[f'ignored_{kind}'] += 1
+            return []
+        try:
+            record = parse(kind, msg, self._controls)
+            self._guard.check(kind, record.stamp_ns)
+        except InvalidMessage as exc:
+            self._drop(exc.reason, f'{kind}: {exc.detail}')
+            return []
+        self._guard.accept(kind, record.stamp_ns)
+        self._counters[f'accepted_{kind}'] += 1
+        with np.errstate(all='ignore'):  # overflow from absurd values: caught as non-finite
+            return self._process(self._aligner.add(record))
+
+    def flush(self) -> list[Sample]:
+        """End of data: emit the samples still held for a centred window, then start afresh."""
+        self._aligner.flush()
+        held = self._differentiator.end_segment() if self._differentiator is not None else []
+        with np.errstate(all='ignore'):
+            out = self._samples(held)
+        self._clear()
+        return out
+
+    def reset(self) -> None:
+        """Drop every buffer and the alignment and stamp-order state (after a clock jump).
+
+        Nothing held is emitted and no later sample's window reaches back across the reset.
+        Counters are kept.
+        """
+        self._counters['resets'] += 1
+        self._clear()
+
+    def _clear(self) -> None:
+        self._aligner.reset()
+        self._guard.reset()
+        if self._differentiator is not None:
+            self._differentiator.reset()
+
+    def _drop(self, reason: str, detail: str) -> None:
+        self._counters[reason] += 1
+        self._details[reason] = detail
+
+    def _process(self, states: list[AlignedState]) -> list[Sample]:
+        ready: list[tuple[tuple[AlignedState, _AirData], Optional[np.ndarray]]] = []
+        for state in states:
+            air = self._air_data(state)
+            reason = self._limit(air)
+            if reason is not None:
+                self._drop(reason[0], f'sample at {state.stamp_ns / NS_PER_S:.6f} s: {reason[1]}')
+                if self._differentiator is not None:  # no window spans an invalid stretch
+                    ready += self._differentiator.end_segment()
+                continue
+            if self._differentiator is None:
+                ready.append(((state, air), None))
+            else:
+                signals = np.append(state.values['imu'][:3], air.alpha)  # p, q, r, α
+                ready += self._differentiator.push(state.stamp_ns, signals, (state, air))
+        return self._samples(ready)
+
+    def _air_data(self, state: AlignedState) -> _AirData:
+        odom = state.values['odom']
+        velocity = state.values.get('air_velocity', odom[1:4])
+        airspeed, alpha, beta = kinematics.air_data(velocity[None, :])
+        density = self.vehicle.density(odom[0])
+        qbar = kinematics.dynamic_pressure(density, airspeed)
+        return _AirData(float(airspeed[0]), float(alpha[0]), float(beta[0]), float(qbar[0]))
+
+    def _limit(self, air: _AirData) -> Optional[tuple[str, str]]:
+        c = self.config
+        if not air.airspeed >= c.min_airspeed:
+            return 'low_airspeed', f'airspeed {air.airspeed:.2f} m/s < {c.min_airspeed:g} m/s'
+        if abs(air.alpha) > c.max_alpha:
+            return 'alpha_limit', (f'|alpha| {math.degrees(abs(air.alpha)):.1f} deg > '
+                                   f'{math.degrees(c.max_alpha):.1f} deg')
+        if abs(air.beta) > c.max_beta:
+            return 'beta_limit', (f'|beta| {math.degrees(abs(air.beta)):.1f} deg > '
+                                  f'{math.degrees(c.max_beta):.1f} deg')
+        if not air.dynamic_pressure >= c.min_dynamic_pressure:
+            return 'low_dynamic_pressure', (f'dynamic pressure {air.dynamic_pressure:.1f} Pa < '
+                                            f'{c.min_dynamic_pressure:g} Pa')
+        return None
+
+    def _samples(self, ready: Sequence[tuple[tuple[AlignedState, _AirData],
+                                             Optional[np.ndarray]]]) -> list[Sample]:
+        if not ready:
+            return []
+        states = [state for (state, _), _ in ready]
+        air = [a for (_, a), _ in ready]
+        imu = np.stack([s.values['imu'] for s in states])                   # (M, 6)
+        rates, specific_force = imu[:, :3], imu[:, 3:]
+        derivatives = (None if ready[0][1] is None                          # (M, 4) or None
+                       else np.stack([d for _, d in ready if d is not None]))
+        airspeed = np.array([a.airspeed for a in air])
+        alpha = np.array([a.alpha for a in air])
+        controls = np.stack([s.values['controls'] for s in states]) if self._controls else None
+        inputs = kinematics.model_inputs(
+            self.input_names, self.vehicle, airspeed=airspeed, alpha=alpha,
+            beta=np.array([a.beta for a in air]), rates=rates,
+            alpha_dot=None if derivatives is None else derivatives[:, 3],
+            controls={n: controls[:, i] for i, n in enumerate(self._controls)}
+            if controls is not None else None)
+        coefficients = None
+        if self.config.with_coefficients:
+            assert derivatives is not None
+            thrust = np.zeros((len(states), 6))
+            for i, s in enumerate(states):
+                if 'thrust' in s.values:
+                    thrust[i] = s.values['thrust']
+            force, moment = kinematics.aerodynamic_force_moment(
+                self.vehicle, specific_force=specific_force, rates=rates,
+                rates_dot=derivatives[:, :3], thrust=thrust)
+            coefficients = kinematics.coefficients(
+                self.coefficient_names, self.vehicle, force=force, moment=moment, alpha=alpha,
+                dynamic_pressure=np.array([a.dynamic_pressure for a in air]))
+        out = []
+        for i, state in enumerate(states):
+            row = None if coefficients is None else coefficients[i]
+            if not (np.all(np.isfinite(inputs[i])) and (row is None or np.all(np.isfinite(row)))):
+                self._drop('nan', f'sample at {state.stamp_ns / NS_PER_S:.6f} s: non-finite '
+                           'input or coefficient')
+                continue
+            out.append(Sample(state.stamp_ns / NS_PER_S, inputs[i], row))
+        self._counters['samples'] += len(out)
+        return out
+
+
+def sample_bag(path: 'str | Path', vehicle: Vehicle, config: SamplerConfig = SamplerConfig(),
+               topics: Optional[Mapping[str, str]] = None, *,
+               counters: Optional[dict[str, int]] = None) -> SampleSet:
+    """Sample a recorded bag offline: every message through a :class:`CoefficientSampler`.
+
+    ``topics`` maps a kind ('imu', 'odom', 'controls', 'air_velocity', 'thrust') to its topic
+    name in the bag (default: the kind). The imu and odom topics, and controls when the inputs
+    name a control, must be in the bag. Unless ``config`` says otherwise, the optional
+    air_velocity and thrust topics are used exactly when the bag has them. ``counters``, when
+    given, receives the sampler's counters. Returns the samples in stamp order
+    (``coefficient_names`` is empty when ``config.with_coefficients`` is False).
+
+    Raises:
+        ConfigError: ``topics`` names an unknown kind.
+        BagError: the bag cannot be read, lacks a required topic, or yields no sample.
+    """
+    names = dict(DEFAULT_TOPICS)
+    for kind, topic in (topics or {}).items():
+        if kind not in names:
+            raise ConfigError(f'topics: unknown kind {kind!r} '
+                              f'(expected one of {", ".join(KINDS)})')
+        names[kind] = topic
+    present = bag_topics(path)
+    if config.use_air_velocity is None:
+        config = replace(config, use_air_velocity=names['air_velocity'] in present)
+    if config.use_thrust is None:
+        config = replace(config, use_thrust=names['thrust'] in present)
+    require = ['imu', 'odom'] + (['controls'] if config.control_names else [])
+    require += ['air_velocity'] if config.use_air_velocity else []
+    require += ['thrust'] if config.use_thrust and config.with_coefficients else []
+    kind_of = {names[k]: k for k in KINDS}
+    sampler = CoefficientSampler(vehicle, config)
+    samples: list[Sample] = []
+    for topic, _, msg in read_messages(path, topics=list(kind_of),
+                                       require=[names[k] for k in require]):
+        samples += sampler.add(kind_of[topic], msg)
+    samples += sampler.flush()
+    if counters is not None:
+        counters.update(sampler.counters)
+    if not samples:
+        drops = ', '.join(f'{k}: {n}' for k, n in sorted(sampler.counters.items(),
+                                                          key=lambda item: -item[1])
+                          if not k.startswith(('accepted_', 'ignored_')))
+        raise BagError(f'{path}: no valid samples ({drops or "no messages"})')
+    n_out = len(sampler.coefficient_names)
+    return SampleSet(
+        stamps=np.array([s.stamp for s in samples]),
+        inputs=np.stack([s.inputs for s in samples]),
+        coefficients=(np.stack([s.coefficients for s in samples if s.coefficients is not None])
+                      if n_out
+                      else np.zeros((len(samples), 0))),
+        input_names=sampler.input_names, coefficient_names=sampler.coefficient_names)
+
+
+@dataclass(frozen=True)
+class TruthSeries:
+    """One truth topic of a simulator bag as arrays.
+
+    ``stamps`` (N,) s (log time = the IMU stamp the truth belongs to); ``values`` (N, rows) or
+    (N, rows, cols) with the array's labels ``rows`` and ``cols``.
+    """
+
+    stamps: np.ndarray
+    values: np.ndarray
+    rows: tuple[str, ...]
+    cols: Optional[tuple[str, ...]] = None
+
+    def get(self, row: str, col: Optional[str] = None) -> np.ndarray:
+        """The (N,) series of one element, e.g. ``get('CL')`` or ``get('Cm', 'alpha')``."""
+        i = self.rows.index(row)
+        if col is None:
+            return self.values[:, i]
+        if self.cols is None:
+            raise KeyError(f'{row}: a 1-D truth array has no columns')
+        return self.values[:, i, self.cols.index(col)]
+
+    def index_at(self, stamps: np.ndarray, tolerance: float = 1e-6) -> np.ndarray:
+        """Index (M,) of the truth row stamped within ``tolerance`` s of each stamp; -1: none."""
+        stamps = np.asarray(stamps, dtype=float)
+        n = len(self.stamps)
+        if n == 0:
+            return np.full(stamps.shape, -1)
+        after = np.clip(np.searchsorted(self.stamps, stamps), 0, n - 1)
+        before = np.clip(after - 1, 0, n - 1)
+        nearest = np.where(np.abs(self.stamps[before] - stamps)
+                           <= np.abs(self.stamps[after] - stamps), before, after)
+        return np.where(np.abs(self.stamps[nearest] - stamps) <= tolerance, nearest, -1)
+
+
+def read_truth(path: 'str | Path',
+               topics: Sequence[str] = TRUTH_TOPICS) -> dict[str, TruthSeries]:
+    """Read the simulator's truth topics (labelled Float64MultiArray) of a bag: topic → series.
+
+    Raises:
+        BagError: the bag cannot be read, lacks one of ``topics``, or a message's layout is bad
+            or its labels change along the bag.
+    """
+    stamps: dict[str, list[float]] = {t: [] for t in topics}
+    values: dict[str, list[np.ndarray]] = {t: [] for t in topics}
+    labels: dict[str, tuple[Any, Any]] = {}
+    for topic, log_time, msg in read_messages(path, topics=list(topics), require=topics):
+        try:
+            array = decode(msg)
+        except InvalidMessage as exc:
+            raise BagError(f'{path}: {topic} at {log_time} ns: {exc}') from None
+        if labels.setdefault(topic, (array.rows, array.cols)) != (array.rows, array.cols):
+            raise BagError(f'{path}: {topic} changes its labels at {log_time} ns')
+        stamps[topic].append(log_time / NS_PER_S)
+        values[topic].append(array.values)
+    out = {}
+    for topic in topics:
+        rows, cols = labels.get(topic, ((), None))
+        shape = (0, len(rows)) if cols is None else (0, len(rows), len(cols))
+        out[topic] = TruthSeries(np.array(stamps[topic]),
+                                 np.stack(values[topic]) if values[topic] else np.zeros(shape),
+                                 rows, cols)
+    return out
+
