@@ -1,0 +1,263 @@
+"""Forward-mode derivatives of the identification network in numpy (the paper's HPNs, §3.2).
+
+Every hidden unit carries its value together with its derivatives with respect to each network
+input ("hyperdimensional processing neurons"). A layer maps the pair (value h, tangent T) to
+
+    z = W h + b,    h' = σ(z),    T' = diag(σ'(z)) W T,
+
+so after the last layer the tangent is the Jacobian J = W_L·diag(σ'(z_{L-1}))·…·W_1, plus the
+constant matrix of the linear path. Values and derivatives come out of the same pass.
+
+The weights held here are in physical units: the input and output standardisation is folded into
+the first and last layers, so ``evaluate`` takes inputs in their own units (rad, m/s, ...) and
+returns coefficients and ∂coefficient/∂input directly.
+
+An ensemble of K members is merged into one network K times wider: the first layers are stacked,
+every later hidden layer is block-diagonal (stored as its K diagonal blocks and applied as one
+stacked matrix product, so nothing multiplies the zero blocks) and the output layer averages the
+members. One call then costs about as much as one member: at this size the numpy call overhead,
+not the arithmetic, sets the single-sample time.
+"""
+
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+# Activation name -> function (z, out) -> (value, derivative), written with as few numpy calls
+# as possible because the single-sample path is call-overhead bound.
+ActivationFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+def _tanh(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    h = np.tanh(z)
+    return h, 1.0 - h * h
+
+
+def _softplus(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    s = 0.5 + 0.5 * np.tanh(0.5 * z)          # logistic sigmoid without overflow
+    return np.logaddexp(0.0, z), s
+
+
+def _silu(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    s = 0.5 + 0.5 * np.tanh(0.5 * z)
+    h = z * s
+    return h, s + h * (1.0 - s)
+
+
+ACTIVATIONS: dict[str, ActivationFn] = {'tanh': _tanh, 'softplus': _softplus, 'silu': _silu}
+
+
+@dataclass(frozen=True)
+class DenseLayers:
+    """The weights of one network (or merged ensemble) in physical units, as numpy arrays.
+
+    With K members of hidden widths h_1..h_L, n_in inputs and n_out outputs:
+    ``first_weight`` (K·h_1, n_in), ``first_bias`` (K·h_1,); ``hidden_weights[l]``
+    (K, h_{l+1}, h_l) — the diagonal blocks of a block-diagonal matrix — and ``hidden_biases[l]``
+    (K·h_{l+1},); ``output_weight`` (n_out, K·h_L) (already divided by K, so it averages),
+    ``output_bias`` (n_out,); ``linear`` (n_out, n_in), the linear path (zeros when unused).
+    """
+
+    first_weight: np.ndarray
+    first_bias: np.ndarray
+    hidden_weights: tuple[np.ndarray, ...]
+    hidden_biases: tuple[np.ndarray, ...]
+    output_weight: np.ndarray
+    output_bias: np.ndarray
+    linear: np.ndarray
+    activation: str
+
+    @property
+    def members(self) -> int:
+        """Number of merged ensemble members K."""
+        if self.hidden_weights:
+            return int(self.hidden_weights[0].shape[0])
+        return 1
+
+    @property
+    def n_inputs(self) -> int:
+        """Number of network inputs."""
+        return int(self.first_weight.shape[1])
+
+    @property
+    def n_outputs(self) -> int:
+        """Number of network outputs."""
+        return int(self.output_weight.shape[0])
+
+
+def merge_members(members: Sequence[DenseLayers]) -> DenseLayers:
+    """Merge K single networks of one architecture into one network that outputs their mean.
+
+    The result's hidden layers are block-diagonal (one block per member); its output layer is the
+    members' output layers side by side divided by K, its biases and linear path the means.
+    """
+    if not members:
+        raise ValueError('no members to merge')
+    k = len(members)
+    for m in members:
+        if m.members != 1:
+            raise ValueError('members must be single networks')
+        if (m.activation != members[0].activation
+                or m.first_weight.shape != members[0].first_weight.shape
+                or [w.shape for w in m.hidden_weights]
+                != [w.shape for w in members[0].hidden_weights]
+                or m.output_weight.shape != members[0].output_weight.shape):
+            raise ValueError('members have different architectures')
+    n_hidden = len(members[0].hidden_weights)
+    return DenseLayers(
+        first_weight=np.concatenate([m.first_weight for m in members]),
+        first_bias=np.concatenate([m.first_bias for m in members]),
+        hidden_weights=tuple(np.concatenate([m.hidden_weights[i] for m in members])
+                             for i in range(n_hidden)),
+        hidden_biases=tuple(np.concatenate([m.hidden_biases[i] for m in members])
+                            for i in range(n_hidden)),
+        output_weight=np.concatenate([m.output_weight for m in members], axis=1) / k,
+        output_bias=np.mean([m.output_bias for m in members], axis=0),
+        linear=np.mean([m.linear for m in members], axis=0),
+        activation=members[0].activation)
+
+
+def _cast(layers: DenseLayers, dtype: np.dtype) -> DenseLayers:
+    def c(a: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(a, dtype=dtype)
+    return DenseLayers(c(layers.first_weight), c(layers.first_bias),
+                       tuple(c(w) for w in layers.hidden_weights),
+                       tuple(c(b) for b in layers.hidden_biases),
+                       c(layers.output_weight), c(layers.output_bias), c(layers.linear),
+                       layers.activation)
+
+
+class ForwardModeNetwork:
+    """Values and input Jacobians of a (merged) network in one forward pass, numpy only.
+
+    ``evaluate(x)``: x (N, n_in) -> y (N, n_out), J (N, n_out, n_in), batched over chunks of
+    ``chunk`` samples so the working set stays in cache (and under the allocator's mmap
+    threshold); ``evaluate_one(x)``: the single-sample fast path, x (n_in,) -> y (n_out,),
+    J (n_out, n_in); ``predict(x)``: values only. ``dtype`` float64 (default, exact to rounding)
+    or float32 for bulk evaluation at about twice the batched throughput.
+
+    The first layer's tangent diag(σ'(z_1))·W_1 is never formed: it is folded into the next
+    layer's weights once, C_i = W_2[:, i] ⊗ W_1[i, :], so the next pre-activation tangent is one
+    product σ'(z_1)·C (same arithmetic, one array pass fewer).
+    """
+
+    def __init__(self, layers: DenseLayers, *, chunk: int = 128,
+                 dtype: type = np.float64) -> None:
+        if layers.activation not in ACTIVATIONS:
+            raise ValueError(f'unknown activation {layers.activation!r}')
+        if chunk < 1:
+            raise ValueError('chunk must be >= 1')
+        self.dtype = np.dtype(dtype)
+        if self.dtype not in (np.dtype(np.float64), np.dtype(np.float32)):
+            raise ValueError('dtype must be float64 or float32')
+        layers = _cast(layers, self.dtype)
+        self.layers = layers
+        self.chunk = int(chunk)
+        self._act = ACTIVATIONS[layers.activation]
+        k = self._k = layers.members
+        n_in = self._n_in = layers.n_inputs
+        n_out = self._n_out = layers.n_outputs
+        h1 = layers.first_weight.shape[0] // k
+        w1 = layers.first_weight.reshape(k, h1, n_in)
+        # Per-member matrices, member axis first; shapes in comments.
+        self._w1t = w1.transpose(0, 2, 1).copy()                         # (K, n_in, h1)
+        self._b1 = layers.first_bias.reshape(k, 1, h1)                   # (K, 1, h1)
+        h_last = layers.output_weight.shape[1] // k
+        self._wot = (layers.output_weight.reshape(n_out, k, h_last)
+                     .transpose(1, 2, 0).copy())                         # (K, h_L, n_out)
+        self._wt = tuple(w.transpose(0, 2, 1).copy()
+                         for w in layers.hidden_weights)                 # (K, h_l, h_l+1)
+        self._b = tuple(b.reshape(k, 1, -1) for b in layers.hidden_biases)
+        nxt = self._wt[0] if self._wt else self._wot                     # (K, h1, h2)
+        # c[m, i, a·h2 + j] = W_next[m, j, i] · W_1[m, i, a]: input direction a, next unit j.
+        self._c = np.einsum('mij,mia->miaj', nxt, self._w1t.transpose(0, 2, 1)).reshape(
+            k, h1, n_in * nxt.shape[2])                                  # (K, h1, n_in·h2)
+        self._linear = layers.linear
+        self._linear_t = layers.linear.T.copy()                          # (n_in, n_out)
+        self._bias_out = layers.output_bias
+        # Single-sample path: units on rows (member blocks stacked), directions on columns,
+        # so the output layer yields J (n_out, n_in) with no transpose or member sum.
+        w_first = layers.first_weight                                     # (K·h1, n_in)
+        if layers.hidden_weights:
+            w2 = layers.hidden_weights[0]                                 # (K, h2, h1)
+            # c1[m, j·n_in + a, i] = W_2[m, j, i] · W_1[m, i, a]
+            self._c1 = np.einsum('mji,mia->mjai', w2, w1).reshape(k, -1, h1)
+        else:
+            # c1[o·n_in + a, (m, i)] = W_out[o, (m, i)] · W_1[(m, i), a]
+            self._c1 = np.einsum('oi,ia->oai', layers.output_weight, w_first).reshape(
+                n_out * n_in, k * h1)
+        self._col1 = (k, h1, 1)
+        self._one_hidden = tuple(
+            (w, b, (k, w.shape[2], 1), (k, w.shape[2], n_in))
+            for w, b in zip(layers.hidden_weights, layers.hidden_biases))
+
+    @property
+    def n_inputs(self) -> int:
+        """Number of inputs."""
+        return self._n_in
+
+    @property
+    def n_outputs(self) -> int:
+        """Number of outputs."""
+        return self._n_out
+
+    def evaluate_one(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Values (n_out,) and Jacobian (n_out, n_in) at one input vector x (n_in,)."""
+        lay, act, n_in = self.layers, self._act, self._n_in
+        h, d = act(lay.first_weight @ x + lay.first_bias)                # (K·h1,)
+        if not self._one_hidden:
+            jac = (self._c1 @ d).reshape(self._n_out, n_in)
+            return lay.output_weight @ h + lay.output_bias + lay.linear @ x, jac + lay.linear
+        # p: tangent pre-activations of the next layer, (K·h2, n_in).
+        p = (self._c1 @ d.reshape(self._col1)).reshape(-1, n_in)
+        w, b, col, _ = self._one_hidden[0]
+        z = (w @ h.reshape(col)).reshape(-1) + b
+        for w, b, col, tangent in self._one_hidden[1:]:
+            h, d = act(z)
+            p *= d[:, None]
+            z = (w @ h.reshape(col)).reshape(-1) + b
+            p = (w @ p.reshape(tangent)).reshape(-1, n_in)
+        h, d = act(z)
+        p *= d[:, None]
+        return (lay.output_weight @ h + lay.output_bias + lay.linear @ x,
+                lay.output_weight @ p + lay.linear)
+
+    def evaluate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Values (N, n_out) and Jacobians (N, n_out, n_in) at inputs x (N, n_in)."""
+        x = np.asarray(x, dtype=self.dtype)
+        n = x.shape[0]
+        if n <= self.chunk:
+            return self._evaluate_chunk(x)
+        y = np.empty((n, self._n_out), dtype=self.dtype)
+        jac = np.empty((n, self._n_out, self._n_in), dtype=self.dtype)
+        for start in range(0, n, self.chunk):
+            stop = min(n, start + self.chunk)
+            y[start:stop], jac[start:stop] = self._evaluate_chunk(x[start:stop])
+        return y, jac
+
+    def _evaluate_chunk(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        k, n_in, n = self._k, self._n_in, x.shape[0]
+        h, d = self._act(x @ self._w1t + self._b1)                       # (K, N, h1)
+        p = (d @ self._c).reshape(k, n, n_in, -1)                        # (K, N, n_in, h2)
+        if self._wt:
+            z = h @ self._wt[0] + self._b[0]
+            for w_t, b in zip(self._wt[1:], self._b[1:]):
+                h, d = self._act(z)
+                p *= d[:, :, None, :]
+                z = h @ w_t + b
+                p = (p.reshape(k, n * n_in, -1) @ w_t).reshape(k, n, n_in, -1)
+            h, d = self._act(z)
+            p *= d[:, :, None, :]
+            p = (p.reshape(k, n * n_in, -1) @ self._wot).reshape(k, n, n_in, -1)
+        y = (h @ self._wot).sum(axis=0) + self._bias_out + x @ self._linear_t
+        jac = p.sum(axis=0).transpose(0, 2, 1) + self._linear
+        return y, jac
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        """Values (N, n_out) at inputs x (N, n_in), without derivatives."""
+        x = np.asarray(x, dtype=self.dtype)
+        h = self._act(x @ self._w1t + self._b1)[0]
+        for w_t, b in zip(self._wt, self._b):
+            h = self._act(h @ w_t + b)[0]
+        return (h @ self._wot).sum(axis=0) + self._bias_out + x @ self._linear_t

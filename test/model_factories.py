@@ -1,0 +1,39 @@
+"""Small model factories shared by the model tests (untrained, seeded, physical scalers)."""
+
+import numpy as np
+import torch
+
+from aero_sysid.envelope import Envelope
+from aero_sysid.model import AeroModel, ModelConfig, Standardiser
+from aero_sysid.network import EnsembleMLP
+
+INPUTS = ('alpha', 'q_hat', 'airspeed', 'elevator', 'throttle')
+OUTPUTS = ('CL', 'CD', 'Cm')
+# Physical input scales: rad, -, m/s, rad, -.
+MEAN = np.array([0.08, 0.0, 25.0, -0.02, 0.5])
+SCALE = np.array([0.06, 0.004, 4.0, 0.05, 0.2])
+
+
+def random_model(hidden=(32, 64), activation='tanh', members=1, linear_path=True,
+                 seed=0) -> AeroModel:
+    """An untrained model with O(1) random weights and non-trivial scalers."""
+    gen = torch.Generator().manual_seed(seed)
+    net = EnsembleMLP(5, 3, hidden, activation=activation, linear_path=linear_path,
+                      members=members, generator=gen, output_init_scale=1.0)
+    with torch.no_grad():
+        for b in net.biases:
+            b.copy_(0.3 * torch.randn(b.shape, generator=gen, dtype=torch.float64))
+        if linear_path:
+            net.linear.copy_(torch.randn(net.linear.shape, generator=gen, dtype=torch.float64))
+    rng = np.random.default_rng(seed)
+    x = MEAN + SCALE * rng.normal(size=(200, 5))
+    config = ModelConfig(INPUTS, OUTPUTS, tuple(hidden), activation, linear_path, members,
+                         Standardiser(MEAN, SCALE),
+                         Standardiser(np.array([0.6, 0.05, 0.0]), np.array([0.4, 0.02, 0.08])),
+                         Envelope.from_inputs(x, INPUTS))
+    return AeroModel(config, net.state_dict())
+
+
+def inputs(n: int, seed: int = 1) -> np.ndarray:
+    """Random input rows (n, 5) around the factory scalers."""
+    return MEAN + SCALE * np.random.default_rng(seed).normal(size=(n, 5))
