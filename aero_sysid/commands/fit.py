@@ -1,0 +1,73 @@
+"""``aero-sysid fit BAG [BAG ...] --vehicle FILE --model OUT``: sample bags, train, save.
+
+The parameter file is read as the nodes read it: the vehicle block, the ``sampler`` node's
+section for the sampler settings (so offline samples are computed like the live trainer's), and
+the ``trainer`` node's ``training.*`` settings, which the options below override. The model is
+written atomically; an existing ``OUT`` is kept unless ``--overwrite``.
+"""
+
+import argparse
+from dataclasses import replace
+from pathlib import Path
+
+from aero_sysid.checkpoint import save_model
+from aero_sysid.errors import ConfigError
+from aero_sysid.nodes.parameters import (parameter_file_values, SAMPLER_SPECS,
+                                         sampler_config_from, VEHICLE_SPECS, vehicle_from)
+from aero_sysid.nodes.training_parameters import TRAINING_SPECS, training_config_from
+from aero_sysid.samples import SampleSet
+from aero_sysid.sampling import sample_bag
+from aero_sysid.training import fit_model, TrainingConfig
+
+# Option → TrainingConfig field.
+_OVERRIDES = {'hidden': 'hidden', 'ensemble': 'ensemble', 'epochs': 'max_epochs',
+              'learning_rate': 'learning_rate', 'loss': 'loss', 'seed': 'seed'}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``aero-sysid fit``."""
+    parser.add_argument('bags', nargs='+', type=Path, metavar='BAG', help='rosbag2 directories')
+    parser.add_argument('--vehicle', type=Path, required=True,
+                        help='ROS 2 parameter file (vehicle block, sampler/trainer sections)')
+    parser.add_argument('--model', type=Path, required=True, help='output checkpoint file')
+    parser.add_argument('--overwrite', action='store_true', help='replace an existing model')
+    group = parser.add_argument_group('training options (override the parameter file)')
+    group.add_argument('--hidden', type=int, nargs='+', metavar='W', help='hidden widths')
+    group.add_argument('--ensemble', type=int, metavar='K', help='ensemble members')
+    group.add_argument('--epochs', type=int, metavar='N', help='maximum epochs')
+    group.add_argument('--learning-rate', type=float, metavar='LR', help='Adam learning rate')
+    group.add_argument('--loss', choices=('mse', 'huber'), help='training loss')
+    group.add_argument('--seed', type=int, help='random seed')
+
+
+def training_config(args: argparse.Namespace) -> TrainingConfig:
+    """The parameter file's training settings with the command-line options applied."""
+    config = training_config_from(parameter_file_values(args.vehicle, 'trainer', TRAINING_SPECS))
+    given = {field: getattr(args, option) for option, field in _OVERRIDES.items()
+             if getattr(args, option) is not None}
+    return replace(config, **given) if given else config
+
+
+def run(args: argparse.Namespace) -> int:
+    """Train on the bags and write the model; returns 0."""
+    if args.model.exists() and not args.overwrite:
+        raise ConfigError(f'{args.model}: output exists (use --overwrite to replace it)')
+    if not args.model.parent.is_dir():
+        raise ConfigError(f'{args.model}: folder {args.model.parent} does not exist')
+    values = parameter_file_values(args.vehicle, 'sampler', VEHICLE_SPECS + SAMPLER_SPECS)
+    vehicle = vehicle_from(values)
+    sampler = sampler_config_from(values)
+    config = training_config(args)
+    sets = [sample_bag(bag, vehicle, sampler) for bag in args.bags]
+    samples = SampleSet.concatenate(sets)
+    print(f'aero-sysid fit: {len(samples)} samples from {len(sets)} bag(s); training '
+          f'{"x".join(map(str, config.hidden))} x{config.ensemble} on '
+          f'{", ".join(samples.coefficient_names)} over {", ".join(samples.input_names)}')
+    model, report = fit_model(samples, config)
+    save_model(model, args.model)
+    rmse = ', '.join(f'{k} {v:.3g}' for k, v in report.validation_rmse.items()) or 'n/a'
+    fallback = f'; OLS kept for {", ".join(report.fallback_outputs)}' \
+        if report.fallback_outputs else ''
+    print(f'aero-sysid fit: {report.epochs} epochs in {report.wall_time_s:.1f} s, validation '
+          f'RMSE {rmse}{fallback}; wrote {args.model}')
+    return 0

@@ -1,0 +1,5 @@
+"""The ROS 2 nodes: thin wrappers (parameters, QoS, subscriptions, timers) over the core.
+
+``sampler`` turns vehicle state into coefficient samples, ``trainer`` fits the network on them
+incrementally, ``estimator`` publishes coefficients and derivatives for every state sample.
+"""

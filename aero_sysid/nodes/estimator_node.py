@@ -1,0 +1,189 @@
+"""The ``estimator`` node: state topics in; ``coefficients``, ``derivatives`` and status out.
+
+For every state sample the sampler completes it publishes, in this order:
+
+- ``coefficients`` (std_msgs/Float64MultiArray, 1-D labelled) and ``derivatives`` (2-D, rows =
+  coefficients, columns = inputs), as INTERFACE.md specifies, once a model is loaded;
+- ``estimate_status`` (diagnostic_msgs/DiagnosticStatus): level OK for a valid estimate, WARN
+  when the sample lies outside the training envelope (the numbers above are still published),
+  ERROR when no model is loaded yet (nothing is published on the two estimate topics); the
+  message says why, and ``values`` carry ``stamp`` (s, the state sample's stamp), ``valid``
+  and ``model_version``.
+
+The model comes from the ``model`` parameter (a checkpoint file, loaded at start-up and again
+whenever the parameter is set) and, unless ``use_model_topic`` is false, from the trainer's
+latched ``model`` topic. A new version is swapped in between two samples, so no state message
+is dropped; a corrupt or mismatched model is refused and the last good one kept.
+"""
+
+from collections import Counter
+from functools import partial
+from typing import Any, Mapping, Optional
+
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from std_msgs.msg import Float64MultiArray, UInt8MultiArray
+
+from aero_sysid.arrays import encode, rclpy_types
+from aero_sysid.checkpoint import load_model, model_from_bytes
+from aero_sysid.errors import AeroSysidError, CheckpointError, ConfigError
+from aero_sysid.estimation import Estimate, Estimator
+from aero_sysid.health import Health, Rates, Status, summarise
+from aero_sysid.model import AeroModel
+from aero_sysid.nodes.diagnostics import DiagnosticsPublisher
+from aero_sysid.nodes.parameters import (NodeParameters, ParameterSpec, SAMPLER_SPECS,
+                                         sampler_config_from, VEHICLE_SPECS, vehicle_from)
+from aero_sysid.nodes.qos import MODEL_QOS, OUTPUT_QOS
+from aero_sysid.nodes.startup import startup_failed
+from aero_sysid.nodes.state_input import StateInput
+from aero_sysid.sampling import Sample
+
+STALE_AFTER_S = 1.0
+ESTIMATOR_SPECS = (
+    ParameterSpec('model', '', 'model checkpoint file, loaded at start-up and whenever this is '
+                  "set; '' = none (wait for the model topic)"),
+    ParameterSpec('use_model_topic', True,
+                  "follow the trainer's latched model topic, swapping in each new version",
+                  read_only=True),
+)
+
+
+class EstimatorNode(Node):
+    """Coefficient and derivative estimates for every state sample (see the module doc)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('estimator', **kwargs)
+        self._estimator: Optional[Estimator] = None
+        self._model_file = ''         # the file the current model came from ('' = topic/none)
+        self._loaded: Optional[AeroModel] = None   # checked by the parameter callback
+        self._sampler_config = partial(sampler_config_from, with_coefficients=False)
+        self._params = NodeParameters(
+            self, VEHICLE_SPECS + SAMPLER_SPECS + ESTIMATOR_SPECS,
+            checks=(vehicle_from, self._sampler_config, self._check_model),
+            on_change=self._on_parameters)
+        values = self._params.values()
+        self._names = (tuple(values['sampler.inputs']), tuple(values['sampler.coefficients']))
+        self._health = Health()
+        self._rates = Rates()
+        self._counts: Counter[str] = Counter()
+        self._types = rclpy_types()
+        self._pub_coefficients = self.create_publisher(Float64MultiArray, 'coefficients',
+                                                       OUTPUT_QOS)
+        self._pub_derivatives = self.create_publisher(Float64MultiArray, 'derivatives',
+                                                      OUTPUT_QOS)
+        self._pub_status = self.create_publisher(DiagnosticStatus, 'estimate_status', OUTPUT_QOS)
+        self._install_loaded()
+        self._input = StateInput(self, vehicle_from(values), self._sampler_config(values),
+                                 self._on_samples, self._health)
+        if values['use_model_topic']:
+            self._model_sub = self.create_subscription(UInt8MultiArray, 'model', self._on_model,
+                                                       MODEL_QOS)
+        self._diagnostics = DiagnosticsPublisher(self, self._statuses)
+
+    # --- model -------------------------------------------------------------------------------
+
+    def _check_model(self, values: Mapping[str, Any]) -> None:
+        """Parameter check: load ``model`` when it names a new file (refused if it is bad)."""
+        path = values['model']
+        if not path or path == self._model_file:
+            return
+        try:
+            self._loaded = load_model(path, input_names=values['sampler.inputs'],
+                                      output_names=values['sampler.coefficients'])
+        except CheckpointError as exc:
+            raise ConfigError(f'model: {exc}') from None
+        self._model_file = path
+
+    def _install_loaded(self) -> None:
+        if self._loaded is not None:
+            self._install(self._loaded, self._model_file)
+            self._loaded = None
+
+    def _on_model(self, msg: UInt8MultiArray) -> None:
+        inputs, outputs = self._names
+        try:
+            model = model_from_bytes(bytes(msg.data), input_names=inputs, output_names=outputs,
+                                     source='from the model topic')
+        except CheckpointError as exc:
+            self._warn('bad_model', f'{exc}; keeping the current model')
+            return
+        if self._estimator is not None and model.version == self._estimator.model.version:
+            return
+        self._model_file = ''
+        self._install(model, 'the model topic')
+
+    def _install(self, model: AeroModel, source: str) -> None:
+        self._estimator = Estimator(model, self._names[0])
+        self._counts['models'] += 1
+        self.get_logger().info(f'model version {model.version} from {source}: '
+                               f'{",".join(model.output_names)} of {",".join(model.input_names)}')
+
+    # --- estimates ---------------------------------------------------------------------------
+
+    def _on_samples(self, samples: list[Sample]) -> None:
+        for sample in samples:
+            if self._estimator is None:
+                self._counts['no_model'] += 1
+                self._publish_status(DiagnosticStatus.ERROR, 'no model loaded', {
+                    'stamp': f'{sample.stamp:.9f}', 'valid': 'false', 'model_version': ''})
+                continue
+            estimate = self._estimator.estimate(sample)
+            self._publish(estimate)
+
+    def _publish(self, estimate: Estimate) -> None:
+        self._pub_coefficients.publish(encode(estimate.coefficient_array(), self._types))
+        self._pub_derivatives.publish(encode(estimate.derivative_array(), self._types))
+        self._counts['estimates'] += 1
+        if not estimate.valid:
+            self._counts['invalid'] += 1
+        level, message, values = estimate.status()
+        self._publish_status(bytes([level]), message, values)
+
+    def _publish_status(self, level: bytes, message: str, values: Mapping[str, str]) -> None:
+        self._pub_status.publish(DiagnosticStatus(
+            level=level, name='estimate', message=message, hardware_id=self.get_name(),
+            values=[KeyValue(key=k, value=v) for k, v in values.items()]))
+
+    # --- parameters, health ------------------------------------------------------------------
+
+    def _on_parameters(self, names: set[str]) -> None:
+        self._install_loaded()
+        if names - {'model'}:
+            values = self._params.values()
+            self._input.rebuild(vehicle_from(values), self._sampler_config(values))
+
+    def _warn(self, reason: str, detail: str) -> None:
+        warning = self._health.count(reason, detail)
+        if warning:
+            self.get_logger().warning(warning)
+
+    def _statuses(self) -> list[Status]:
+        version = None if self._estimator is None else self._estimator.model.version
+        estimates = self._counts['estimates']
+        invalid = f'{self._counts["invalid"] / estimates:.3f}' if estimates else 'n/a'
+        return summarise(
+            self.get_name(), counters=self._health.counts,
+            new_faults=self._health.new_since_last_report(),
+            rates=self._rates.update({**self._input.traffic, **self._counts}),
+            input_age_s=self._input.input_age(), stale_after_s=STALE_AFTER_S,
+            model_version=version, needs_model=True,
+            extra={'invalid fraction': invalid, 'model file': self._model_file or '-'})
+
+
+def main(args: Optional[list[str]] = None) -> int:
+    """Run the estimator node until shutdown; 1 if its parameters or model are refused."""
+    rclpy.init(args=args)
+    try:
+        node = EstimatorNode()
+    except (AeroSysidError, KeyboardInterrupt) as exc:
+        return startup_failed('estimator', exc)
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

@@ -1,0 +1,51 @@
+"""rclpy message classes from type names, and rosbags ↔ rclpy message conversion.
+
+A type name is the rosbag2 form ``pkg/msg/Name``; the class is imported from the ROS 2 Python
+package ``pkg.msg``. Conversion goes through CDR bytes, which both libraries read and write.
+"""
+
+import importlib
+from typing import Any
+
+from rclpy.serialization import deserialize_message, serialize_message
+
+from aero_sysid.bagio import TYPESTORE
+from aero_sysid.errors import AeroSysidError
+
+
+class MessageTypeError(AeroSysidError):
+    """A message type name cannot be imported as an rclpy message class."""
+
+
+def message_class(type_name: str) -> type:
+    """Return the rclpy class of ``pkg/msg/Name`` (also accepts ``pkg/Name``)."""
+    parts = type_name.split('/')
+    if len(parts) == 2:
+        parts = [parts[0], 'msg', parts[1]]
+    if len(parts) != 3 or not all(parts):
+        raise MessageTypeError(f'{type_name!r} is not a message type name (pkg/msg/Name)')
+    package, kind, name = parts
+    try:
+        module = importlib.import_module(f'{package}.{kind}')
+        cls = getattr(module, name)
+    except (ImportError, AttributeError):
+        raise MessageTypeError(f'message type {type_name} is not installed '
+                               f'(no {package}.{kind}.{name} in this Python)') from None
+    return cls
+
+
+def type_name(cls: type) -> str:
+    """The ``pkg/msg/Name`` name of an rclpy message class."""
+    package, kind = cls.__module__.split('.')[:2]
+    return f'{package}/{kind}/{cls.__name__}'
+
+
+def to_rclpy(msg: Any) -> Any:
+    """Convert a rosbags typestore message to the equivalent rclpy message."""
+    raw = TYPESTORE.serialize_cdr(msg, msg.__msgtype__)
+    return deserialize_message(bytes(raw), message_class(msg.__msgtype__))
+
+
+def from_rclpy(msg: Any) -> Any:
+    """Convert an rclpy message to the equivalent rosbags typestore message."""
+    return TYPESTORE.deserialize_cdr(serialize_message(msg), type_name(type(msg)))

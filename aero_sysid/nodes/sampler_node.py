@@ -1,0 +1,84 @@
+"""The ``sampler`` node: vehicle state topics in, coefficient samples out on ``samples``.
+
+Each sample is a 1-D labelled Float64MultiArray (:mod:`aero_sysid.sample_arrays`): stamp (s),
+the model inputs, then the measured coefficients. Parameters: ``vehicle.*`` and ``sampler.*``
+(see :mod:`aero_sysid.nodes.parameters`); the ``sampler.max_*``/``min_*`` limits may be changed
+at run time (the sampler restarts).
+"""
+
+from typing import Any, Optional
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from std_msgs.msg import Float64MultiArray
+
+from aero_sysid.arrays import encode, rclpy_types
+from aero_sysid.errors import AeroSysidError
+from aero_sysid.health import Health, Rates, Status, summarise
+from aero_sysid.nodes.diagnostics import DiagnosticsPublisher
+from aero_sysid.nodes.parameters import (NodeParameters, SAMPLER_SPECS, sampler_config_from,
+                                         VEHICLE_SPECS, vehicle_from)
+from aero_sysid.nodes.qos import SAMPLES_QOS
+from aero_sysid.nodes.startup import startup_failed
+from aero_sysid.nodes.state_input import StateInput
+from aero_sysid.sample_arrays import sample_array
+from aero_sysid.sampling import Sample
+
+STALE_AFTER_S = 1.0
+
+
+class SamplerNode(Node):
+    """Inverse kinematics on the live state topics; publishes every sample on ``samples``."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('sampler', **kwargs)
+        self._params = NodeParameters(self, VEHICLE_SPECS + SAMPLER_SPECS,
+                                      checks=(vehicle_from, sampler_config_from),
+                                      on_change=self._on_parameters)
+        values = self._params.values()
+        self._health = Health()
+        self._rates = Rates()
+        self._types = rclpy_types()
+        self._pub = self.create_publisher(Float64MultiArray, 'samples', SAMPLES_QOS)
+        self._input = StateInput(self, vehicle_from(values), sampler_config_from(values),
+                                 self._publish, self._health)
+        self._diagnostics = DiagnosticsPublisher(self, self._statuses)
+
+    def _publish(self, samples: list[Sample]) -> None:
+        sampler = self._input.sampler
+        for s in samples:
+            assert s.coefficients is not None   # this sampler computes coefficients
+            self._pub.publish(encode(sample_array(s.stamp, s.inputs, s.coefficients,
+                                                  sampler.input_names,
+                                                  sampler.coefficient_names), self._types))
+
+    def _on_parameters(self, names: set[str]) -> None:
+        values = self._params.values()
+        self._input.rebuild(vehicle_from(values), sampler_config_from(values))
+
+    def _statuses(self) -> list[Status]:
+        return summarise(
+            self.get_name(), counters=self._health.counts,
+            new_faults=self._health.new_since_last_report(),
+            rates=self._rates.update(self._input.traffic),
+            input_age_s=self._input.input_age(),
+            stale_after_s=STALE_AFTER_S,
+            extra={'delay (s)': f'{self._input.sampler.delay:.3f}'})
+
+
+def main(args: Optional[list[str]] = None) -> int:
+    """Run the sampler node until shutdown; 1 if its parameters are refused."""
+    rclpy.init(args=args)
+    try:
+        node = SamplerNode()
+    except (AeroSysidError, KeyboardInterrupt) as exc:
+        return startup_failed('sampler', exc)
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
