@@ -1,4 +1,10 @@
-"""Small model factories shared by the model tests (untrained, seeded, physical scalers)."""
+"""Small untrained models shared by the tests (seeded, with physical scalers).
+
+``random_model`` exercises the network itself; ``fitted_model`` has its scalers and envelope
+fitted to given inputs, for tests of the ROS wiring that compare two code paths over one model.
+"""
+
+from typing import Sequence
 
 import numpy as np
 import torch
@@ -37,3 +43,15 @@ def random_model(hidden=(32, 64), activation='tanh', members=1, linear_path=True
 def inputs(n: int, seed: int = 1) -> np.ndarray:
     """Random input rows (n, 5) around the factory scalers."""
     return MEAN + SCALE * np.random.default_rng(seed).normal(size=(n, 5))
+
+
+def fitted_model(input_names: Sequence[str], output_names: Sequence[str], x: np.ndarray, *,
+                 hidden: tuple[int, ...] = (8,), seed: int = 0, version: int = 1) -> AeroModel:
+    """A model over inputs like ``x`` (N, n_in): its scaler and envelope are fitted to x."""
+    rng = np.random.default_rng(seed)
+    n_out = len(output_names)
+    config = ModelConfig(tuple(input_names), tuple(output_names), hidden, 'tanh', True, 1,
+                         Standardiser.fit(x), Standardiser(np.zeros(n_out), np.ones(n_out)),
+                         Envelope.from_inputs(x, input_names), version)
+    state = {k: rng.normal(scale=0.5, size=shape) for k, shape in config.state_shapes().items()}
+    return AeroModel(config, state)

@@ -1,6 +1,6 @@
 """The estimate of one sample, and the ``samples`` topic array form."""
 
-from model_helpers import random_model
+from model_factories import fitted_model
 import numpy as np
 import pytest
 
@@ -17,7 +17,7 @@ RNG = np.random.default_rng(7)
 X = np.column_stack([RNG.uniform(-0.1, 0.2, 400), RNG.uniform(-0.01, 0.01, 400),
                      RNG.uniform(18, 30, 400), RNG.uniform(-0.1, 0.1, 400),
                      RNG.uniform(0.2, 0.8, 400)])
-MODEL = random_model(INPUTS, OUTPUTS, X, version=3)
+MODEL = fitted_model(INPUTS, OUTPUTS, X, version=3)
 
 
 def test_valid_estimate_is_the_model_value_and_its_finite_difference_jacobian():

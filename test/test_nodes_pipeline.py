@@ -17,7 +17,7 @@ from typing import Callable
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from flight_messages import AnalyticFlight
-from model_helpers import random_model
+from model_factories import fitted_model
 import numpy as np
 import pytest
 import rclpy
@@ -64,7 +64,7 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
             writer.write(kind, t_ns, msg)
     samples = sample_bag(bag, load_vehicle(PARAMS), SamplerConfig(with_coefficients=False))
     model = root / 'model.pt'
-    save_model(random_model(samples.input_names, ('CL', 'CD', 'Cm'), samples.inputs), model)
+    save_model(fitted_model(samples.input_names, ('CL', 'CD', 'Cm'), samples.inputs), model)
     replayed = root / 'replayed'
     result = subprocess.run([BIN / 'aero-sysid', 'replay', bag, '--vehicle', PARAMS, '--model',
                              model, '--out', replayed], capture_output=True, text=True, timeout=60)
@@ -205,8 +205,8 @@ def test_estimator_swaps_models_from_the_topic_and_refuses_a_corrupt_one(flight,
     samples = sample_bag(flight['bag'], vehicle, SamplerConfig(with_coefficients=False))
     early = samples.stamps < 1.8
     inputs, outputs = samples.input_names, ('CL', 'CD', 'Cm')
-    v1 = random_model(inputs, outputs, samples.inputs, seed=1, version=1)
-    v2 = random_model(inputs, outputs, samples.inputs[early], seed=2, version=2)
+    v1 = fitted_model(inputs, outputs, samples.inputs, seed=1, version=1)
+    v2 = fitted_model(inputs, outputs, samples.inputs[early], seed=2, version=2)
     messages = list(read_messages(flight['bag']))
     offline = CoefficientSampler(vehicle, SamplerConfig(with_coefficients=False))
     n_samples = sum(len(offline.add(t, m)) for t, _, m in messages)

@@ -9,7 +9,7 @@ import math
 from pathlib import Path
 import subprocess
 
-from model_helpers import random_model
+from model_factories import fitted_model
 import numpy as np
 import pytest
 from rcl_interfaces.msg import ParameterType
@@ -133,8 +133,8 @@ def test_accepted_change_restarts_the_sampler_with_it(context):
 def test_estimator_model_parameter_loads_or_refuses_naming_it(context, tmp_path):
     x = np.random.default_rng(0).normal(size=(40, len(DEFAULT_INPUTS)))
     good, other, broken = tmp_path / 'good.pt', tmp_path / 'other.pt', tmp_path / 'broken.pt'
-    save_model(random_model(DEFAULT_INPUTS, DEFAULT_COEFFICIENTS, x, version=7), good)
-    save_model(random_model(DEFAULT_INPUTS, ('CL', 'CD'), x), other)
+    save_model(fitted_model(DEFAULT_INPUTS, DEFAULT_COEFFICIENTS, x, version=7), good)
+    save_model(fitted_model(DEFAULT_INPUTS, ('CL', 'CD'), x), other)
     broken.write_bytes(good.read_bytes()[:100])
     node = EstimatorNode(context=context, parameter_overrides=_vehicle_overrides())
     try:

@@ -10,7 +10,7 @@ import os
 from pathlib import Path
 
 from ament_index_python.packages import get_package_prefix
-from model_helpers import random_model
+from model_factories import fitted_model
 import numpy as np
 import pytest
 from ros_helpers import (colcon_build, GraphProbe, installed_env, interrupt, start, unique,
@@ -51,7 +51,7 @@ def _params(prefix: Path) -> Path:
 def model_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
     x = np.random.default_rng(3).normal(size=(50, len(DEFAULT_INPUTS)))
     path = tmp_path_factory.mktemp('model') / 'model.pt'
-    save_model(random_model(DEFAULT_INPUTS, DEFAULT_COEFFICIENTS, x), path)
+    save_model(fitted_model(DEFAULT_INPUTS, DEFAULT_COEFFICIENTS, x), path)
     return path
 
 
