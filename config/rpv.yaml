@@ -33,7 +33,7 @@ trainer:
       inputs: [alpha, q_hat, airspeed, elevator, throttle]
       coefficients: [CL, CD, Cm]
     buffer_size: 20000          # samples
-    update_period: 2.0          # s between training updates
+    update_period: 1.0          # s between training updates
     time_budget: 0.5            # s of optimisation per update
     min_samples: 500            # before the first model
     checkpoint: ''              # file for each new model; '' = none
@@ -45,7 +45,9 @@ trainer:
 
 estimator:
   ros__parameters:
-    model: ''                   # checkpoint file; '' = wait for the trainer's `model` topic
+    # `model` (checkpoint file) is deliberately not set here: a value in this file would take
+    # precedence over `-p model:=FILE` on the command line. Without it the estimator waits for
+    # the trainer's latched `model` topic.
     sampler:
       inputs: [alpha, q_hat, airspeed, elevator, throttle]
       coefficients: [CL, CD, Cm]

@@ -290,9 +290,11 @@ def test_trainer_publishes_checkpoints_and_resumes(flight, context, tmp_path):
                                             samples.coefficients[i], samples.input_names,
                                             samples.coefficient_names), rclpy_types()))
         assert driver.spin_until(lambda: bool(driver.received['model']), 20)
-        first = model_from_bytes(bytes(driver.received['model'][0].data))
-        assert first.version == 1
         assert driver.spin_until(lambda: checkpoint.exists(), 5)
+        # The model topic is latched with depth 1: a version may be superseded before delivery,
+        # so the versions received are increasing from 1, not necessarily consecutive.
+        versions = [model_from_bytes(bytes(m.data)).version for m in driver.received['model']]
+        assert versions[0] >= 1 and versions == sorted(set(versions))
     finally:
         trainer.destroy_node()
         driver.node.destroy_node()
