@@ -33,6 +33,9 @@ class Envelope:
     _pair_j: np.ndarray = field(init=False, repr=False)
     _pair_offset: np.ndarray = field(init=False, repr=False)
     _occupied_flat: np.ndarray = field(init=False, repr=False)
+    _ranges: tuple[tuple[float, float, float], ...] = field(init=False, repr=False)
+    _pair_lookup: tuple[tuple[int, int, int], ...] = field(init=False, repr=False)
+    _occupied_bytes: bytes = field(init=False, repr=False)
 
     @classmethod
     def from_inputs(cls, x: np.ndarray, names: Sequence[str], *, margin: float = 0.05,
@@ -56,14 +59,13 @@ class Envelope:
         lower, upper = lo - margin * span, hi + margin * span
         n = len(names)
         pairs = tuple(itertools.combinations(range(n), 2)) if n > 1 else ((0, 0),)
-        env = cls(names, lower, upper, int(bins), pairs,
-                  np.zeros((len(pairs), bins, bins), dtype=bool))
-        cells = env._cells(x)
+        cells = _cells(x, lower, upper, bins)
+        occupied = np.zeros((len(pairs), bins, bins), dtype=bool)
         for p, (i, j) in enumerate(pairs):
             grid = np.zeros((bins, bins), dtype=bool)
             grid[cells[:, i], cells[:, j]] = True
-            env.occupied[p] = _dilate(grid, dilation)
-        return env
+            occupied[p] = _dilate(grid, dilation)
+        return cls(names, lower, upper, int(bins), pairs, occupied)
 
     def __post_init__(self) -> None:
         """Lookup tables for :meth:`contains`: one flat index per (pair, cell)."""
@@ -73,30 +75,51 @@ class Envelope:
         object.__setattr__(self, '_pair_offset',
                            np.arange(len(self.pairs), dtype=np.int64) * self.bins ** 2)
         object.__setattr__(self, '_occupied_flat', self.occupied.reshape(-1))
-
-    def _cells(self, x: np.ndarray) -> np.ndarray:
-        frac = (x - self.lower) / (self.upper - self.lower)
-        return np.clip((frac * self.bins).astype(np.int64), 0, self.bins - 1)
+        # The same tables as plain Python numbers, for one sample (see _contains_one).
+        object.__setattr__(self, '_ranges', tuple(
+            (float(lo), float(hi), float(hi - lo)) for lo, hi in zip(self.lower, self.upper)))
+        object.__setattr__(self, '_pair_lookup', tuple(
+            (p * self.bins ** 2, i, j) for p, (i, j) in enumerate(self.pairs)))
+        object.__setattr__(self, '_occupied_bytes', self._occupied_flat.tobytes())
 
     def contains(self, x: np.ndarray) -> Union[np.ndarray, bool]:
         """True per sample (x (N, n) -> (N,) bool; x (n,) -> bool) inside the envelope."""
         x = np.asarray(x, dtype=float)
-        one = x.ndim == 1
-        xs = x.reshape(1, -1) if one else x
-        if xs.shape[1] != len(self.names):
-            raise ValueError(f'expected {len(self.names)} inputs, got {xs.shape[1]}')
-        inside = np.all((xs >= self.lower) & (xs <= self.upper), axis=1)  # False for NaN
-        cells = self._cells(np.where(np.isfinite(xs), xs, self.lower))     # (N, n)
+        if x.shape[-1] != len(self.names):
+            raise ValueError(f'expected {len(self.names)} inputs, got {x.shape[-1]}')
+        if x.ndim == 1:
+            return self._contains_one(x.tolist())
+        inside = np.all((x >= self.lower) & (x <= self.upper), axis=1)    # False for NaN
+        cells = _cells(np.where(np.isfinite(x), x, self.lower), self.lower, self.upper,
+                       self.bins)                                      # (N, n)
         flat = self._pair_offset + cells[:, self._pair_i] * self.bins + cells[:, self._pair_j]
         inside &= self._occupied_flat[flat].all(axis=1)
-        return bool(inside[0]) if one else inside
+        return inside
+
+    def _contains_one(self, values: list[float]) -> bool:
+        """:meth:`contains` for one sample in plain Python floats (no numpy call per step).
+
+        The same float64 operations as :func:`_cells` (IEEE arithmetic, truncation to int),
+        so the decision is identical; it stops at the first input out of range (or NaN).
+        """
+        bins, cells = self.bins, []
+        for v, (lo, hi, span) in zip(values, self._ranges):
+            if not lo <= v <= hi:
+                return False
+            cells.append(min(int((v - lo) / span * bins), bins - 1))
+        table = self._occupied_bytes
+        for offset, i, j in self._pair_lookup:
+            if not table[offset + cells[i] * bins + cells[j]]:
+                return False
+        return True
 
     def outside(self, x: np.ndarray) -> tuple[str, ...]:
         """For one sample x (n,): the inputs out of range and the input pairs never seen."""
         x = np.asarray(x, dtype=float).reshape(-1)
         out = [n for n, v, lo, hi in zip(self.names, x, self.lower, self.upper)
                if not lo <= v <= hi]
-        cells = self._cells(np.where(np.isfinite(x), x, self.lower).reshape(1, -1))[0]
+        cells = _cells(np.where(np.isfinite(x), x, self.lower).reshape(1, -1), self.lower,
+                       self.upper, self.bins)[0]
         for p, (i, j) in enumerate(self.pairs):
             if not self.occupied[p, cells[i], cells[j]]:
                 out.append(self.names[i] if i == j else f'{self.names[i]}×{self.names[j]}')
@@ -129,6 +152,12 @@ class Envelope:
                 or any(not (0 <= i < n and 0 <= j < n) for i, j in pairs)):
             raise ValueError('malformed envelope: inconsistent names, ranges or pairs')
         return cls(names, lower, upper, bins, pairs, occupied)
+
+
+def _cells(x: np.ndarray, lower: np.ndarray, upper: np.ndarray, bins: int) -> np.ndarray:
+    """Grid cell (0..bins-1) of every value of x (N, n) in its input's range [lower, upper]."""
+    frac = (x - lower) / (upper - lower)
+    return np.clip((frac * bins).astype(np.int64), 0, bins - 1)
 
 
 def _dilate(grid: np.ndarray, cells: int) -> np.ndarray:

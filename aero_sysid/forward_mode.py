@@ -24,24 +24,26 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-# Activation name -> function (z, out) -> (value, derivative), written with as few numpy calls
-# as possible because the single-sample path is call-overhead bound.
+# Activation name -> function z -> (value, derivative) that writes the value over z (a
+# temporary or buffer of the caller's) and returns z with it, written with as few numpy calls
+# and temporaries as possible because the single-sample path is call-overhead bound.
 ActivationFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 def _tanh(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    h = np.tanh(z)
-    return h, 1.0 - h * h
+    h = np.tanh(z, out=z)
+    d = h * h
+    return h, np.subtract(1.0, d, out=d)
 
 
 def _softplus(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     s = 0.5 + 0.5 * np.tanh(0.5 * z)          # logistic sigmoid without overflow
-    return np.logaddexp(0.0, z), s
+    return np.logaddexp(0.0, z, out=z), s
 
 
 def _silu(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     s = 0.5 + 0.5 * np.tanh(0.5 * z)
-    h = z * s
+    h = np.multiply(z, s, out=z)
     return h, s + h * (1.0 - s)
 
 
@@ -139,7 +141,11 @@ class ForwardModeNetwork:
 
     The first layer's tangent diag(σ'(z_1))·W_1 is never formed: it is folded into the next
     layer's weights once, C_i = W_2[:, i] ⊗ W_1[i, :], so the next pre-activation tangent is one
-    product σ'(z_1)·C (same arithmetic, one array pass fewer).
+    product C·σ'(z_1) (same arithmetic, one array pass fewer). Both paths keep units on rows and
+    samples (batched path) or input directions (single sample) on columns: every later layer's
+    tangent update is then one matrix product per member over all directions of all the
+    chunk's samples. Chunks of 128 samples measured fastest: from about 200 the products grow
+    large enough for OpenBLAS to split them over threads, which is much slower on a busy machine.
     """
 
     def __init__(self, layers: DenseLayers, *, chunk: int = 128,
@@ -160,7 +166,7 @@ class ForwardModeNetwork:
         n_out = self._n_out = layers.n_outputs
         h1 = layers.first_weight.shape[0] // k
         w1 = layers.first_weight.reshape(k, h1, n_in)
-        # Per-member matrices, member axis first; shapes in comments.
+        # Values only (predict): per-member matrices, member axis first; shapes in comments.
         self._w1t = w1.transpose(0, 2, 1).copy()                         # (K, n_in, h1)
         self._b1 = layers.first_bias.reshape(k, 1, h1)                   # (K, 1, h1)
         h_last = layers.output_weight.shape[1] // k
@@ -169,15 +175,11 @@ class ForwardModeNetwork:
         self._wt = tuple(w.transpose(0, 2, 1).copy()
                          for w in layers.hidden_weights)                 # (K, h_l, h_l+1)
         self._b = tuple(b.reshape(k, 1, -1) for b in layers.hidden_biases)
-        nxt = self._wt[0] if self._wt else self._wot                     # (K, h1, h2)
-        # c[m, i, a·h2 + j] = W_next[m, j, i] · W_1[m, i, a]: input direction a, next unit j.
-        self._c = np.einsum('mij,mia->miaj', nxt, self._w1t.transpose(0, 2, 1)).reshape(
-            k, h1, n_in * nxt.shape[2])                                  # (K, h1, n_in·h2)
         self._linear = layers.linear
         self._linear_t = layers.linear.T.copy()                          # (n_in, n_out)
         self._bias_out = layers.output_bias
-        # Single-sample path: units on rows (member blocks stacked), directions on columns,
-        # so the output layer yields J (n_out, n_in) with no transpose or member sum.
+        # Both derivative paths: units on rows (member blocks stacked), directions (and, when
+        # batched, samples) on columns, so the output layer needs no member sum.
         w_first = layers.first_weight                                     # (K·h1, n_in)
         if layers.hidden_weights:
             w2 = layers.hidden_weights[0]                                 # (K, h2, h1)
@@ -188,6 +190,15 @@ class ForwardModeNetwork:
             self._c1 = np.einsum('oi,ia->oai', layers.output_weight, w_first).reshape(
                 n_out * n_in, k * h1)
         self._col1 = (k, h1, 1)
+        # Batched path: each layer's weights with its bias as one more column, (K, h1, n_in + 1)
+        # and (K, h_l+1, h_l + 1), and the output weights with a zero column per member.
+        self._widths = (h1,) + tuple(w.shape[1] for w in layers.hidden_weights)
+        self._w1a = np.concatenate([w1, layers.first_bias.reshape(k, h1, 1)], axis=2)
+        self._hidden_a = tuple(np.concatenate([w, b.reshape(k, -1, 1)], axis=2)
+                               for w, b in zip(layers.hidden_weights, layers.hidden_biases))
+        wo_a = np.zeros((n_out, k, h_last + 1), dtype=self.dtype)
+        wo_a[:, :, :-1] = layers.output_weight.reshape(n_out, k, h_last)
+        self._wo_a = wo_a.reshape(n_out, -1)                             # (n_out, K·(h_L + 1))
         self._one_hidden = tuple(
             (w, b, (k, w.shape[2], 1), (k, w.shape[2], n_in))
             for w, b in zip(layers.hidden_weights, layers.hidden_biases))
@@ -227,32 +238,52 @@ class ForwardModeNetwork:
         """Values (N, n_out) and Jacobians (N, n_out, n_in) at inputs x (N, n_in)."""
         x = np.asarray(x, dtype=self.dtype)
         n = x.shape[0]
-        if n <= self.chunk:
-            return self._evaluate_chunk(x)
-        y = np.empty((n, self._n_out), dtype=self.dtype)
+        xa = np.empty((self._n_in + 1, n), dtype=self.dtype)            # [x^T; 1]
+        xa[:-1] = x.T
+        xa[-1] = 1.0
+        yt = np.empty((self._n_out, n), dtype=self.dtype)
         jac = np.empty((n, self._n_out, self._n_in), dtype=self.dtype)
+        units: list[np.ndarray] = []
         for start in range(0, n, self.chunk):
             stop = min(n, start + self.chunk)
-            y[start:stop], jac[start:stop] = self._evaluate_chunk(x[start:stop])
-        return y, jac
+            if not units or units[0].shape[2] != stop - start:
+                units = self._unit_buffers(stop - start)
+            self._evaluate_chunk(xa[:, start:stop], units, yt[:, start:stop], jac[start:stop])
+        return yt.T + self._bias_out + x @ self._linear_t, jac
 
-    def _evaluate_chunk(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        k, n_in, n = self._k, self._n_in, x.shape[0]
-        h, d = self._act(x @ self._w1t + self._b1)                       # (K, N, h1)
-        p = (d @ self._c).reshape(k, n, n_in, -1)                        # (K, N, n_in, h2)
-        if self._wt:
-            z = h @ self._wt[0] + self._b[0]
-            for w_t, b in zip(self._wt[1:], self._b[1:]):
-                h, d = self._act(z)
-                p *= d[:, :, None, :]
-                z = h @ w_t + b
-                p = (p.reshape(k, n * n_in, -1) @ w_t).reshape(k, n, n_in, -1)
-            h, d = self._act(z)
-            p *= d[:, :, None, :]
-            p = (p.reshape(k, n * n_in, -1) @ self._wot).reshape(k, n, n_in, -1)
-        y = (h @ self._wot).sum(axis=0) + self._bias_out + x @ self._linear_t
-        jac = p.sum(axis=0).transpose(0, 2, 1) + self._linear
-        return y, jac
+    def _unit_buffers(self, c: int) -> list[np.ndarray]:
+        """Per hidden layer a buffer (K, h_l + 1, c) for its values, last row ones (the bias)."""
+        units = [np.empty((self._k, h + 1, c), dtype=self.dtype) for h in self._widths]
+        for u in units:
+            u[:, -1] = 1.0
+        return units
+
+    def _evaluate_chunk(self, xa: np.ndarray, units: list[np.ndarray], yt: np.ndarray,
+                        jac: np.ndarray) -> None:
+        """One chunk of c samples on columns: xa (n_in + 1, c) -> yt (n_out, c), jac (c, ...).
+
+        Units are on rows, so each layer's tangent update is one matrix product per member
+        over all c samples and n_in directions at once and the scaling by σ'(z) runs along
+        contiguous rows. The biases ride in the products as a column of the weights times the
+        ones row of ``xa`` and of each of the ``units`` buffers (no separate array pass).
+        """
+        k, n_in, c = self._k, self._n_in, xa.shape[1]
+        z = units[0][:, :-1]                                             # (K, h1, c)
+        _, d = self._act(np.matmul(self._w1a, xa, out=z))
+        if not self._hidden_a:
+            jt = self._c1 @ d.reshape(-1, c)                             # (n_out·n_in, c)
+        else:
+            p = self._c1 @ d                                             # (K, h2·n_in, c)
+            for layer, w in enumerate(self._hidden_a):
+                z = units[layer + 1][:, :-1]                             # (K, h', c)
+                _, d = self._act(np.matmul(w, units[layer], out=z))
+                p4 = p.reshape(k, -1, n_in, c)
+                p4 *= d[:, :, None, :]
+                if layer + 1 < len(self._hidden_a):                      # (K, h'', n_in·c)
+                    p = self.layers.hidden_weights[layer + 1] @ p.reshape(k, -1, n_in * c)
+            jt = self.layers.output_weight @ p.reshape(-1, n_in * c)     # (n_out, n_in·c)
+        np.matmul(self._wo_a, units[-1].reshape(-1, c), out=yt)
+        np.add(jt.reshape(self._n_out, n_in, c).transpose(2, 0, 1), self._linear, out=jac)
 
     def predict(self, x: np.ndarray) -> np.ndarray:
         """Values (N, n_out) at inputs x (N, n_in), without derivatives."""

@@ -91,3 +91,23 @@ def test_bad_arguments():
     env = Envelope.from_inputs(np.zeros((3, 3)) + [0, 1, 2], NAMES)
     with pytest.raises(ValueError, match='expected 3 inputs'):
         env.contains(np.zeros(2))
+
+
+def test_single_sample_decision_equals_batched_on_bin_edges(envelope, data):
+    """The one-sample path decides exactly as the batched one, bin boundaries included."""
+    rng = np.random.default_rng(2)
+    lo, hi, bins = envelope.lower, envelope.upper, envelope.bins
+    edges = lo + (hi - lo) * (np.arange(bins + 1) / bins)[:, None]      # (bins + 1, 3)
+    edges = np.concatenate([edges, np.nextafter(edges, -np.inf), np.nextafter(edges, np.inf)])
+    probe = lo + (hi - lo) * rng.uniform(-0.05, 1.05, size=(3000, 3))
+    pick = edges[rng.integers(0, len(edges), size=probe.shape), np.arange(3)]
+    probe = np.where(rng.random(probe.shape) < 0.5, pick, probe)
+    probe[:30, 0] = np.nan
+    probe[30:40, 1] = np.inf
+    probe = np.concatenate([probe, data[:200]])
+    batched = envelope.contains(probe)
+    assert 0.2 < batched.mean() < 0.9
+    single = [envelope.contains(row) for row in probe]
+    assert all(type(s) is bool for s in single)
+    np.testing.assert_array_equal(single, batched)
+    assert envelope.contains(list(data[0])) is True

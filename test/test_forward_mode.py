@@ -135,3 +135,22 @@ def test_bad_input_shapes_are_refused():
         model.evaluate_one(np.zeros(4))
     y, jac = model.evaluate_one([0.1, 0.0, 25.0, 0.0, 0.5])    # list input is converted
     assert y.shape == (3,) and jac.shape == (3, 5)
+
+
+@pytest.mark.parametrize('hidden,activation,members', ARCHITECTURES)
+@pytest.mark.parametrize('chunk,n', [(1, 7), (7, 50), (128, 0), (128, 1), (128, 1000)])
+def test_batched_chunks_equal_single_samples(hidden, activation, members, chunk, n):
+    """Every chunking (sizes not multiples of the chunk, one sample, none) gives the same rows."""
+    model = random_model(hidden, activation, members, seed=9)
+    net = ForwardModeNetwork(model.forward_mode.layers, chunk=chunk)
+    x = inputs(n, seed=10)
+    y, jac = net.evaluate(x)
+    assert y.shape == (n, 3) and jac.shape == (n, 3, 5)
+    for i in sorted({0, n // 2, n - 1} & set(range(n))):
+        y1, j1 = net.evaluate_one(x[i])
+        np.testing.assert_allclose(y[i], y1, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(jac[i], j1, rtol=1e-12, atol=1e-14)
+    if n > chunk:
+        y_one, jac_one = ForwardModeNetwork(model.forward_mode.layers, chunk=n).evaluate(x)
+        np.testing.assert_allclose(y, y_one, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(jac, jac_one, rtol=1e-12, atol=1e-14)
