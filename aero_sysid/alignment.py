@@ -17,7 +17,11 @@ as 'stale' too. Streams stamped identically align the moment the last one arrive
 
 Optional streams are required (``True``), ignored (``False``) or ``None``: required for samples
 stamped at or after the stream's first record (so a live node can start before knowing whether
-the topic exists; offline callers know and should say).
+the topic exists; offline callers know and should say). With a ``start_grace``, samples in the
+first ``start_grace`` of data time (after the start or a reset) wait for such a stream, and one
+whose first record is stamped within that grace is required from the start: the first samples
+are then aligned with it or dropped, never computed without it because its first record came a
+moment after the IMU's. A stream first stamped later joins from its first record.
 """
 
 from bisect import bisect_left, bisect_right
@@ -72,22 +76,27 @@ class StampAligner:
 
     ``add(record)`` returns the :class:`AlignedState` list that became ready, in stamp order.
     Dropped samples are reported to ``on_drop(reason, detail)`` with reasons 'stale',
-    'overflow' or (from :meth:`flush`) 'end_of_data'.
+    'overflow' or (from :meth:`flush`) 'end_of_data'. ``start_grace`` (s, or None: none) is
+    described in the module docstring.
     """
 
     def __init__(self, required: Sequence[str], optional: Mapping[str, Optional[bool]],
                  max_gap: float, max_wait: float, on_drop: Callable[[str, str], None],
-                 interpolation: str = 'linear') -> None:
+                 interpolation: str = 'linear', start_grace: Optional[float] = None) -> None:
         if interpolation not in INTERPOLATIONS:
             raise ValueError(f'unknown interpolation {interpolation!r}')
         self.cubic = interpolation == 'cubic'
         self.max_gap_ns = int(round(max_gap * NS_PER_S))
         self.max_wait_ns = int(round(max_wait * NS_PER_S))
+        self.start_grace_ns = (None if start_grace is None
+                               else int(round(start_grace * NS_PER_S)))
         self._always = tuple(required) + tuple(k for k, use in optional.items() if use)
         self._auto = tuple(k for k, use in optional.items() if use is None)
         self._streams = {kind: _Stream() for kind in self._always + self._auto}
         self._pending: deque[Record] = deque()   # IMU records waiting for the other streams
         self._clock: Optional[int] = None        # newest stamp seen on any stream
+        self._start: Optional[int] = None        # first stamp seen since the last reset
+        self._ended = False                      # flush: no more records will come
         self._last_imu: Optional[int] = None
         self._on_drop = on_drop
 
@@ -109,15 +118,20 @@ class StampAligner:
                               f'{MAX_BUFFER}; the IMU stream is lagging')
         else:
             return []
+        if self._start is None:
+            self._start = record.stamp_ns
         self._clock = record.stamp_ns if self._clock is None else max(self._clock,
                                                                          record.stamp_ns)
         return self._drain()
 
-    def flush(self) -> None:
-        """End of data: drop the samples still waiting (no later record can align them)."""
+    def flush(self) -> list[AlignedState]:
+        """End of data: return the samples held only by the start grace; drop the rest."""
+        self._ended = True
+        out = self._drain()
         while self._pending:
             self._drop(self._pending.popleft(), 'end_of_data',
                        'no record at or after this stamp before the data ended')
+        return out
 
     def reset(self) -> None:
         """Forget every buffered record and sample."""
@@ -125,15 +139,27 @@ class StampAligner:
             stream.clear()
         self._pending.clear()
         self._clock = None
+        self._start = None
+        self._ended = False
         self._last_imu = None
+
+    def _in_grace(self, stamp: int) -> bool:
+        """Whether ``stamp`` lies within the start grace (so optional streams are awaited)."""
+        return (self.start_grace_ns is not None and self._start is not None
+                and stamp - self._start <= self.start_grace_ns)
 
     def _required(self, stamp: int) -> list[str]:
         auto = []
         for kind in self._auto:
             first = self._streams[kind].first
-            if first is not None and stamp >= first:
+            if first is not None and (stamp >= first or self._in_grace(first)):
                 auto.append(kind)
         return list(self._always) + auto
+
+    def _awaiting_optional(self) -> bool:
+        """Whether the start grace still runs with an optional stream not seen yet."""
+        return (not self._ended and self._clock is not None and self._in_grace(self._clock)
+                and any(self._streams[k].first is None for k in self._auto))
 
     def _drain(self) -> list[AlignedState]:
         out = []
@@ -154,6 +180,8 @@ class StampAligner:
                     values[kind] = result
             if failed is not None:
                 self._drop(self._pending.popleft(), 'stale', failed)
+            elif not waiting and self._awaiting_optional():
+                break
             elif not waiting:
                 out.append(AlignedState(t, values))
                 self._pending.popleft()

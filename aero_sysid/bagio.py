@@ -24,6 +24,11 @@ STORAGES = {'sqlite3': StoragePlugin.SQLITE3, 'mcap': StoragePlugin.MCAP}
 COMPRESSIONS = ('none', 'zstd')
 
 
+def _one_line(exc: BaseException) -> str:
+    """An exception's text on one line (YAML and sqlite errors span several)."""
+    return ' '.join(str(exc).split()) or type(exc).__name__
+
+
 @contextmanager
 def open_bag(path: 'str | Path') -> Iterator[AnyReader]:
     """Open a rosbag2 directory for reading; raises BagError naming the bag on any fault."""
@@ -36,7 +41,9 @@ def open_bag(path: 'str | Path') -> Iterator[AnyReader]:
         reader = AnyReader([p], default_typestore=TYPESTORE)
         reader.open()
     except (AnyReaderError, ReaderError, FileNotFoundError, OSError, ValueError, KeyError) as exc:
-        raise BagError(f'{p}: cannot open bag ({exc})') from None
+        raise BagError(f'{p}: cannot open bag ({_one_line(exc)})') from None
+    except Exception as exc:  # noqa: BLE001 - storage libraries raise many types on damage
+        raise BagError(f'{p}: cannot open bag ({type(exc).__name__}: {_one_line(exc)})') from None
     try:
         yield reader
     finally:
@@ -72,10 +79,15 @@ def read_messages(path: 'str | Path', topics: Optional[Collection[str]] = None,
                     msg = reader.deserialize(raw, conn.msgtype)
                 except Exception as exc:  # noqa: BLE001 - any decoding fault is a bag fault
                     raise BagError(f'{p}: cannot deserialise a {conn.msgtype} on {conn.topic} '
-                                   f'at {log_time} ns ({exc})') from None
+                                   f'at {log_time} ns ({_one_line(exc)})') from None
                 yield conn.topic, log_time, msg
+        except BagError:
+            raise
         except (AnyReaderError, ReaderError, OSError, ValueError, KeyError, IndexError) as exc:
-            raise BagError(f'{p}: bag is truncated or corrupt ({exc})') from None
+            raise BagError(f'{p}: bag is truncated or corrupt ({_one_line(exc)})') from None
+        except Exception as exc:  # noqa: BLE001 - mcap/sqlite raise many types on damage
+            raise BagError(f'{p}: bag is truncated or corrupt '
+                           f'({type(exc).__name__}: {_one_line(exc)})') from None
 
 
 class BagWriter:

@@ -2,8 +2,9 @@
 
 The estimator node and ``aero-sysid replay`` both call :meth:`Estimator.estimate`, so a replayed
 bag carries the numbers the live node would have published. An estimate is valid when the
-sample lies inside the model's training envelope and every number is finite; otherwise it is
-still computed, with ``valid`` False and the reason.
+sample lies inside the model's training envelope and every number is finite. Outside the
+envelope it is still published, flagged invalid with the reason; a non-finite estimate (an input
+so extreme that the network overflows) is never published, only its status (:attr:`finite`).
 """
 
 from dataclasses import dataclass
@@ -34,15 +35,22 @@ class Estimate:
     input_names: tuple[str, ...]
     model_version: int
 
+    @property
+    def finite(self) -> bool:
+        """Whether every coefficient and derivative is finite (only then is it published)."""
+        return bool(np.all(np.isfinite(self.coefficients)) and np.all(np.isfinite(self.jacobian)))
+
     def status(self) -> tuple[int, str, dict[str, str]]:
         """The ``estimate_status`` content: level, message and key/values.
 
-        Level 0 (OK) when valid, 1 (WARN) when not; message 'ok' or the reason; values
-        ``stamp`` (s), ``valid`` and ``model_version``.
+        Level 0 (OK) when valid, 1 (WARN) when outside the envelope, 2 (ERROR) when not finite;
+        message 'ok' or the reason; values ``stamp`` (s), ``valid`` and ``model_version``.
         """
         values = {'stamp': f'{self.stamp:.9f}', 'valid': 'true' if self.valid else 'false',
                   'model_version': str(self.model_version)}
-        return (0, 'ok', values) if self.valid else (1, self.reason, values)
+        if self.valid:
+            return 0, 'ok', values
+        return (1 if self.finite else 2), self.reason, values
 
     def coefficient_array(self) -> LabelledArray:
         """The ``coefficients`` message content: 1-D, labelled by coefficient."""
@@ -77,11 +85,13 @@ class Estimator:
         x = np.asarray(sample.inputs, dtype=np.float64)
         if self._order is not None:
             x = x[self._order]
-        y, jacobian = self.model.evaluate_one(x)
+        with np.errstate(all='ignore'):   # overflow is reported as a non-finite estimate
+            y, jacobian = self.model.evaluate_one(x)
+            inside = self.model.in_envelope(x)
         reason = ''
         if not (np.all(np.isfinite(y)) and np.all(np.isfinite(jacobian))):
             reason = 'non-finite estimate'
-        elif not self.model.in_envelope(x):
+        elif not inside:
             reason = 'outside the training envelope: ' + self._where(x)
         return Estimate(sample.stamp, y, jacobian, not reason, reason, self.model.output_names,
                         self.model.input_names, self.model.version)

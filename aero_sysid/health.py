@@ -115,3 +115,105 @@ def summarise(name: str, *, counters: Mapping[str, int], new_faults: Mapping[str
             statuses.append(Status(f'{name}: model', OK, f'version {model_version}',
                                    {'version': str(model_version)}))
     return statuses
+
+
+# Rejection reasons about a message's stamp (see aero_sysid.records), reported per topic.
+STAMP_REASONS = ('zero_stamp', 'bad_stamp', 'out_of_order', 'duplicate', 'future', 'time_jump')
+
+
+class StampMonitor:
+    """Per-topic stamp health, reported like diagnostic_updater's ``TimeStampStatus``.
+
+    ``observe(topic, delay_s)`` records an accepted message whose stamp is ``delay_s`` behind the
+    receiving clock; ``reject(topic, reason, n)`` counts stamp rejections. :meth:`status`
+    summarises the interval since its previous call: WARN naming each topic and reason that had
+    rejections in the interval, else OK; values are the earliest and latest delay (s) per topic
+    in the interval and the rejection totals since start.
+    """
+
+    def __init__(self) -> None:
+        self._totals: dict[tuple[str, str], int] = {}
+        self._new: dict[tuple[str, str], int] = {}
+        self._delays: dict[str, tuple[float, float]] = {}
+
+    def observe(self, topic: str, delay_s: float) -> None:
+        """An accepted message on ``topic`` stamped ``delay_s`` before it was received."""
+        lo, hi = self._delays.get(topic, (delay_s, delay_s))
+        self._delays[topic] = (min(lo, delay_s), max(hi, delay_s))
+
+    def reject(self, topic: str, reason: str, n: int = 1) -> None:
+        """``n`` messages on ``topic`` refused for ``reason`` (one of STAMP_REASONS)."""
+        key = (topic, reason)
+        self._totals[key] = self._totals.get(key, 0) + n
+        self._new[key] = self._new.get(key, 0) + n
+
+    @property
+    def totals(self) -> dict[tuple[str, str], int]:
+        """Rejections since start, by (topic, reason) (a copy)."""
+        return dict(self._totals)
+
+    def status(self, name: str) -> Status:
+        """The ``<name>: stamps`` status for the interval since the previous call."""
+        values = {}
+        for topic, (lo, hi) in sorted(self._delays.items()):
+            values[f'{topic}/earliest delay (s)'] = f'{lo:.4f}'
+            values[f'{topic}/latest delay (s)'] = f'{hi:.4f}'
+        values.update({f'{topic}/{reason}': str(n)
+                       for (topic, reason), n in sorted(self._totals.items())})
+        if self._new:
+            level = WARN
+            message = 'rejected stamps: ' + ', '.join(
+                f'{topic} {reason} x{n}' for (topic, reason), n in sorted(self._new.items()))
+        else:
+            level, message = OK, 'ok'
+        self._new, self._delays = {}, {}
+        return Status(f'{name}: stamps', level, message, values)
+
+
+class SourceWatch:
+    """Which input topics have gone silent: stale once their last message is ``timeout_s`` old.
+
+    ``seen(topic)`` on every message; :meth:`update` returns the topics that went stale and those
+    that resumed since its previous call (a topic is watched from its first message on).
+    ``clock`` returns seconds (monotonic).
+    """
+
+    def __init__(self, timeout_s: float, clock: Callable[[], float] = time.monotonic) -> None:
+        if not timeout_s > 0.0:
+            raise ValueError(f'timeout_s must be > 0, got {timeout_s!r}')
+        self.timeout_s = float(timeout_s)
+        self._clock = clock
+        self._last: dict[str, float] = {}
+        self._stale: set[str] = set()
+
+    def seen(self, topic: str) -> None:
+        """A message arrived on ``topic`` now."""
+        self._last[topic] = self._clock()
+
+    def ages(self) -> dict[str, float]:
+        """Seconds since the last message, per topic seen so far."""
+        now = self._clock()
+        return {topic: now - t for topic, t in self._last.items()}
+
+    @property
+    def stale(self) -> set[str]:
+        """The topics stale at the latest :meth:`update` (a copy)."""
+        return set(self._stale)
+
+    def update(self) -> tuple[list[str], list[str]]:
+        """(topics that went stale, topics that resumed) since the previous call, sorted."""
+        now_stale = {t for t, age in self.ages().items() if age > self.timeout_s}
+        went, back = sorted(now_stale - self._stale), sorted(self._stale - now_stale)
+        self._stale = now_stale
+        return went, back
+
+    def status(self, name: str) -> Status:
+        """The ``<name>: sources`` status: STALE naming the silent topics, else OK."""
+        ages = self.ages()
+        values = {f'{topic}/age (s)': f'{age:.3f}' for topic, age in sorted(ages.items())}
+        values['stale_timeout (s)'] = f'{self.timeout_s:g}'
+        stale = sorted(t for t, age in ages.items() if age > self.timeout_s)
+        if stale:
+            return Status(f'{name}: sources', STALE, 'stale: ' + ', '.join(
+                f'{t} silent for {ages[t]:.1f} s' for t in stale), values)
+        return Status(f'{name}: sources', OK, 'ok' if ages else 'no input yet', values)

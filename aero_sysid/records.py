@@ -116,8 +116,9 @@ def _joint_positions(names: Sequence[Any], positions: Sequence[Any],
     names = list(names)
     positions = list(positions)
     if len(names) != len(positions):
-        raise InvalidMessage('joint_mismatch',
-                             f'{len(names)} names but {len(positions)} positions')
+        raise InvalidMessage('joint_mismatch', f'{len(names)} names '
+                             f'({", ".join(repr(n) for n in names[:8]) or "none"}) but '
+                             f'{len(positions)} positions')
     index: dict[str, int] = {}
     for i, name in enumerate(names):
         if name in index:
@@ -158,6 +159,10 @@ class StampGuard:
                                  f'{(stamp - self._newest) / NS_PER_S:.3f} s ahead of the newest '
                                  'accepted stamp')
 
+    def last(self, kind: str) -> 'int | None':
+        """The latest stamp accepted on ``kind`` (None: none since the last reset)."""
+        return self._last.get(kind)
+
     def accept(self, kind: str, stamp: int) -> None:
         """Record ``stamp`` as the latest accepted one on ``kind``."""
         self._last[kind] = stamp
@@ -167,3 +172,71 @@ class StampGuard:
         """Forget every stamp (after a clock jump)."""
         self._last.clear()
         self._newest = None
+
+
+class JumpDetector:
+    """Tells a jump of the sender's clock (a bag looped without sim time) from stray stamps.
+
+    A record the :class:`StampGuard` refuses as 'future', or as 'out_of_order' more than
+    ``threshold_ns`` behind its topic's previous stamp, may be the first of a new timeline: it is
+    held (:meth:`offer`) instead of dropped. Once ``confirm`` IMU records among the held ones
+    form a stream (each later than the one before by at most ``max_step_ns``), the clock has
+    jumped and :attr:`confirmed` is set; the caller resets and replays :meth:`take`. An IMU
+    record accepted on the current timeline (:meth:`release`), an IMU record that breaks the
+    stream, or more than ``MAX_HELD`` held records turn held records into strays, which
+    :meth:`strays` hands back to be counted as the rejections they are. A single bad stamp
+    therefore never resets anything.
+    """
+
+    MAX_HELD = 64
+
+    def __init__(self, threshold_ns: int, max_step_ns: int, confirm: int = 3) -> None:
+        self.threshold_ns = int(threshold_ns)
+        self.max_step_ns = int(max_step_ns)
+        self.confirm = int(confirm)
+        self._held: list[tuple[Record, InvalidMessage]] = []
+        self._chain: list[int] = []   # stamps of the held IMU records that form a stream
+        self._strays: list[tuple[Record, InvalidMessage]] = []
+
+    @property
+    def confirmed(self) -> bool:
+        """Whether the held records show a jump (then :meth:`take` them)."""
+        return len(self._chain) >= self.confirm
+
+    def offer(self, record: Record, refusal: InvalidMessage, last_ns: 'int | None') -> bool:
+        """Hold ``record``, refused by the guard, if it may start a new timeline; True if held.
+
+        ``last_ns`` is the previous stamp accepted on the record's topic.
+        """
+        behind = None if last_ns is None else last_ns - record.stamp_ns
+        if not (refusal.reason == 'future' or (
+                refusal.reason == 'out_of_order' and behind is not None
+                and behind > self.threshold_ns)):
+            return False
+        if record.kind == 'imu':
+            if self._chain and not 0 < record.stamp_ns - self._chain[-1] <= self.max_step_ns:
+                self.release()
+            self._chain.append(record.stamp_ns)
+        self._held.append((record, refusal))
+        if len(self._held) > self.MAX_HELD:
+            oldest = self._held.pop(0)
+            self._strays.append(oldest)
+            if oldest[0].kind == 'imu':
+                self._chain.pop(0)
+        return True
+
+    def take(self) -> list[Record]:
+        """The held records, in arrival order, for replay after a reset; forgets them."""
+        records = [record for record, _ in self._held]
+        self._held, self._chain = [], []
+        return records
+
+    def release(self) -> None:
+        """The held records were strays (the current timeline goes on)."""
+        self._strays += self._held
+        self._held, self._chain = [], []
+
+    def strays(self) -> list[tuple[Record, InvalidMessage]]:
+        """Records found to be strays since the previous call, with their refusals."""
+        out, self._strays = self._strays, []
+        return out

@@ -20,10 +20,11 @@ import numpy as np
 from aero_sysid import kinematics
 from aero_sysid.alignment import AlignedState, INTERPOLATIONS, StampAligner
 from aero_sysid.arrays import decode
+from aero_sysid.atmosphere import GRAVITY
 from aero_sysid.bagio import bag_topics, read_messages
 from aero_sysid.differentiation import MODES, StreamingDifferentiator
 from aero_sysid.errors import BagError, ConfigError, InvalidMessage
-from aero_sysid.records import KINDS, NS_PER_S, StampGuard, parse
+from aero_sysid.records import JumpDetector, KINDS, NS_PER_S, parse, Record, StampGuard
 from aero_sysid.samples import (ALL_COEFFICIENTS, CONTROL_INPUTS, DEFAULT_COEFFICIENTS,
                                 DEFAULT_INPUTS, KINEMATIC_INPUTS, SampleSet)
 from aero_sysid.vehicle import Vehicle
@@ -44,11 +45,18 @@ class SamplerConfig:
     latency; see :mod:`aero_sysid.alignment`). ``max_gap``: s between a sample and the
     records interpolated onto it (also the largest gap a differentiator window spans);
     ``max_future``: s a stamp may lead the newest accepted one; ``max_wait``: s of data time a
-    sample waits for a silent stream. Samples below ``min_airspeed`` (m/s) or
-    ``min_dynamic_pressure`` (Pa), or beyond ``max_alpha``/``max_beta``, are dropped.
+    sample waits for a silent stream; ``jump_threshold``: s a topic's stamp may step back
+    before, confirmed by the IMU stream, it is taken as a jump of the sender's clock (a bag
+    looped without sim time: the sampler resets, counted 'time_jump'; see
+    :class:`~aero_sysid.records.JumpDetector`). Samples below ``min_airspeed`` (m/s) or
+    ``min_dynamic_pressure`` (Pa), or beyond ``max_alpha``/``max_beta``, are dropped; so are IMU
+    messages whose specific force exceeds ``max_specific_force`` (m/s², a glitch no airframe
+    survives; only checked when computing coefficients, which use it).
     ``with_coefficients=False``: inputs only (differentiation only if 'alpha_dot_hat' is an input).
     ``use_air_velocity``/``use_thrust``: require the optional topic (True), ignore it (False), or
-    use it from its first message on (None).
+    use it from its first message on (None). With None and coefficients, the first ``max_gap``
+    of data time waits for the topic, so a topic stamped like the IMU is used from the first
+    training sample on (inputs only, for live estimates, do not wait).
     """
 
     inputs: tuple[str, ...] = DEFAULT_INPUTS
@@ -62,10 +70,12 @@ class SamplerConfig:
     max_gap: float = 0.1
     max_future: float = 5.0
     max_wait: float = 1.0
+    jump_threshold: float = 2.0
     min_airspeed: float = 5.0
     max_alpha: float = math.radians(45.0)
     max_beta: float = math.radians(30.0)
     min_dynamic_pressure: float = 10.0
+    max_specific_force: float = 20.0 * GRAVITY
     with_coefficients: bool = True
     use_air_velocity: Optional[bool] = None
     use_thrust: Optional[bool] = None
@@ -93,7 +103,8 @@ class SamplerConfig:
         if self.window % 2 == 0 or self.window < self.order + 2:
             raise ConfigError(f'sampler.window must be odd and >= order + 2 = {self.order + 2}, '
                               f'got {self.window}')
-        positive = ('max_gap', 'max_future', 'max_wait', 'min_airspeed', 'max_alpha', 'max_beta')
+        positive = ('max_gap', 'max_future', 'max_wait', 'jump_threshold', 'min_airspeed',
+                    'max_alpha', 'max_beta', 'max_specific_force')
         for name in positive + ('min_dynamic_pressure',):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or isinstance(value, bool) \
@@ -155,7 +166,8 @@ class CoefficientSampler:
     Feed every message with :meth:`add` (kind: 'imu', 'odom', 'controls', 'air_velocity',
     'thrust'); it returns the samples that became complete, in stamp order. Faults are counted
     in :attr:`counters` (reason → count; also 'accepted_<kind>', 'ignored_<kind>', 'samples',
-    'resets') with the latest message per reason in :attr:`last_detail`.
+    'resets') with the latest message per reason in :attr:`last_detail`, and the rejected
+    messages per topic in :attr:`rejections` ((kind, reason) → count).
     """
 
     def __init__(self, vehicle: Vehicle, config: SamplerConfig = SamplerConfig()) -> None:
@@ -168,14 +180,20 @@ class CoefficientSampler:
         self._details: dict[str, str] = {}
         self.counters: Mapping[str, int] = MappingProxyType(self._counters)
         self.last_detail: Mapping[str, str] = MappingProxyType(self._details)
+        self._rejections: Counter[tuple[str, str]] = Counter()
+        self.rejections: Mapping[tuple[str, str], int] = MappingProxyType(self._rejections)
         self._controls = config.control_names
         optional = {'air_velocity': config.use_air_velocity,
                     'thrust': config.use_thrust if config.with_coefficients else False}
         required = ['odom'] + (['controls'] if self._controls else [])
         self._kinds = {'imu', *required, *(k for k, use in optional.items() if use is not False)}
         self._guard = StampGuard(int(round(config.max_future * NS_PER_S)))
+        self._jumps = JumpDetector(int(round(config.jump_threshold * NS_PER_S)),
+                                   int(round(config.max_gap * NS_PER_S)))
         self._aligner = StampAligner(required, optional, config.max_gap, config.max_wait,
-                                     self._drop, config.interpolation)
+                                     self._drop, config.interpolation,
+                                     start_grace=config.max_gap if config.with_coefficients
+                                     else None)
         self._differentiator: Optional[StreamingDifferentiator] = None
         if config.differentiates:
             self._differentiator = StreamingDifferentiator(
@@ -210,21 +228,33 @@ class CoefficientSampler:
             return []
         try:
             record = parse(kind, msg, self._controls)
+            self._check_specific_force(record)
+        except InvalidMessage as exc:
+            self._reject(kind, exc)
+            return []
+        try:
             self._guard.check(kind, record.stamp_ns)
         except InvalidMessage as exc:
-            self._drop(exc.reason, f'{kind}: {exc.detail}')
-            return []
-        self._guard.accept(kind, record.stamp_ns)
-        self._counters[f'accepted_{kind}'] += 1
-        with np.errstate(all='ignore'):  # overflow from absurd values: caught as non-finite
-            return self._process(self._aligner.add(record))
+            if not self._jumps.offer(record, exc, self._guard.last(kind)):
+                self._reject(kind, exc)
+            out = self._restart() if self._jumps.confirmed else []
+            self._count_strays()
+            return out
+        if kind == 'imu':   # the current timeline goes on: held records were strays
+            self._jumps.release()
+            self._count_strays()
+        return self._accept(record)
+
+    def last_stamp_ns(self, kind: str) -> Optional[int]:
+        """The stamp (ns) of the latest message accepted on ``kind`` since the last reset."""
+        return self._guard.last(kind)
 
     def flush(self) -> list[Sample]:
         """End of data: emit the samples still held for a centred window, then start afresh."""
-        self._aligner.flush()
-        held = self._differentiator.end_segment() if self._differentiator is not None else []
         with np.errstate(all='ignore'):
-            out = self._samples(held)
+            out = self._process(self._aligner.flush())
+            held = self._differentiator.end_segment() if self._differentiator is not None else []
+            out += self._samples(held)
         self._clear()
         return out
 
@@ -238,6 +268,8 @@ class CoefficientSampler:
         self._clear()
 
     def _clear(self) -> None:
+        self._jumps.release()
+        self._count_strays()
         self._aligner.reset()
         self._guard.reset()
         if self._differentiator is not None:
@@ -246,6 +278,49 @@ class CoefficientSampler:
     def _drop(self, reason: str, detail: str) -> None:
         self._counters[reason] += 1
         self._details[reason] = detail
+
+    def _reject(self, kind: str, exc: InvalidMessage) -> None:
+        """Count one rejected message of ``kind``."""
+        self._drop(exc.reason, f'{kind}: {exc.detail}')
+        self._rejections[(kind, exc.reason)] += 1
+
+    def _count_strays(self) -> None:
+        for record, exc in self._jumps.strays():
+            self._reject(record.kind, exc)
+
+    def _check_specific_force(self, record: Record) -> None:
+        if record.kind != 'imu' or not self.config.with_coefficients:
+            return
+        magnitude = float(np.linalg.norm(record.values[3:6]))
+        if magnitude > self.config.max_specific_force:
+            raise InvalidMessage('specific_force_limit', f'|linear_acceleration| '
+                                 f'{magnitude:.1f} m/s² > {self.config.max_specific_force:g}')
+
+    def _accept(self, record: Record) -> list[Sample]:
+        self._guard.accept(record.kind, record.stamp_ns)
+        self._counters[f'accepted_{record.kind}'] += 1
+        with np.errstate(all='ignore'):  # overflow from absurd values: caught as non-finite
+            return self._process(self._aligner.add(record))
+
+    def _restart(self) -> list[Sample]:
+        """The clock jumped: reset, then take the held records of the new timeline."""
+        records = self._jumps.take()
+        old = self._guard.last('imu')
+        new = next(r.stamp_ns for r in records if r.kind == 'imu')
+        since = 'the start' if old is None else f'{old / NS_PER_S:.3f} s'
+        self._drop('time_jump', f'imu stamps jumped from {since} to {new / NS_PER_S:.3f} s: '
+                   'sampler reset')
+        self._rejections[('imu', 'time_jump')] += 1
+        self.reset()
+        out: list[Sample] = []
+        for record in records:
+            try:
+                self._guard.check(record.kind, record.stamp_ns)
+            except InvalidMessage as exc:
+                self._reject(record.kind, exc)
+                continue
+            out += self._accept(record)
+        return out
 
     def _process(self, states: list[AlignedState]) -> list[Sample]:
         ready: list[tuple[tuple[AlignedState, _AirData], Optional[np.ndarray]]] = []

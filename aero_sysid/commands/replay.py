@@ -71,8 +71,9 @@ def run(args: argparse.Namespace) -> int:
 
 def _write(writer: BagWriter, estimate: Estimate, types: MessageTypes) -> None:
     t_ns = int(round(estimate.stamp * 1e9))
-    writer.write('coefficients', t_ns, encode(estimate.coefficient_array(), types))
-    writer.write('derivatives', t_ns, encode(estimate.derivative_array(), types))
+    if estimate.finite:   # as the node: a non-finite estimate gets only its status
+        writer.write('coefficients', t_ns, encode(estimate.coefficient_array(), types))
+        writer.write('derivatives', t_ns, encode(estimate.derivative_array(), types))
     level, message, values = estimate.status()
     status = TYPESTORE.types['diagnostic_msgs/msg/DiagnosticStatus']
     key_value = TYPESTORE.types['diagnostic_msgs/msg/KeyValue']

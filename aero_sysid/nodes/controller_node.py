@@ -20,6 +20,7 @@ topic each derivatives message is taken as valid at the latest state stamp.
 """
 
 from collections import Counter
+import math
 from typing import Any, Mapping, Optional
 
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -180,6 +181,9 @@ class ControllerNode(Node):
             q = q_hat * 2.0 * airspeed / self._vehicle.chord
             increment = self._controller.command(sample.stamp, alpha, q, airspeed, density)
             self._stamp = sample.stamp
+            if not math.isfinite(increment):    # never a NaN command
+                self._warn('non_finite_command', f'at {sample.stamp:.3f} s: not published')
+                continue
             msg = JointState(name=['elevator'], position=[increment])
             msg.header.stamp = Time(nanoseconds=int(round(sample.stamp * 1e9))).to_msg()
             self._pub.publish(msg)
@@ -217,7 +221,8 @@ class ControllerNode(Node):
         level = OK if s.mode == SCHEDULED and not s.saturated else WARN
         message = s.mode + (f': {s.reason}' if s.reason else '') + (
             ' (gain limit reached)' if s.saturated else '')
-        return statuses + [Status(f'{self.get_name()}: control', level, message, values)]
+        return statuses + self._input.statuses(self.get_name()) + [
+            Status(f'{self.get_name()}: control', level, message, values)]
 
 
 def main(args: Optional[list[str]] = None) -> int:

@@ -6,9 +6,14 @@ For every state sample the sampler completes it publishes, in this order:
   coefficients, columns = inputs), as INTERFACE.md specifies, once a model is loaded;
 - ``estimate_status`` (diagnostic_msgs/DiagnosticStatus): level OK for a valid estimate, WARN
   when the sample lies outside the training envelope (the numbers above are still published),
-  ERROR when no model is loaded yet (nothing is published on the two estimate topics); the
-  message says why, and ``values`` carry ``stamp`` (s, the state sample's stamp), ``valid``
-  and ``model_version``.
+  ERROR when no model is loaded yet or the estimate is not finite (nothing is published on the
+  two estimate topics); the message says why, and ``values`` carry ``stamp`` (s, the state
+  sample's stamp), ``valid`` and ``model_version``.
+
+A state topic silent for more than ``source_timeout`` s is stale: the estimator publishes one
+``estimate_status`` at level STALE (``valid`` false, the latest sample's stamp) naming it, says
+so in ``/diagnostics`` until it resumes, and, since samples are aligned by stamp, publishes no
+estimate that would need it. Estimates resume with the topic's data.
 
 The model comes from the ``model`` parameter (a checkpoint file, loaded at start-up and again
 whenever the parameter is set) and, unless ``use_model_topic`` is false, from the trainer's
@@ -30,7 +35,7 @@ from aero_sysid.arrays import encode, rclpy_types
 from aero_sysid.checkpoint import load_model, model_from_bytes
 from aero_sysid.errors import AeroSysidError, CheckpointError, ConfigError
 from aero_sysid.estimation import Estimate, Estimator
-from aero_sysid.health import Health, Rates, Status, summarise
+from aero_sysid.health import Health, Rates, STALE, Status, summarise
 from aero_sysid.model import AeroModel
 from aero_sysid.nodes.diagnostics import DiagnosticsPublisher
 from aero_sysid.nodes.parameters import (NodeParameters, ParameterSpec, SAMPLER_SPECS,
@@ -46,6 +51,9 @@ ESTIMATOR_SPECS = (
                   "set; '' = none (wait for the model topic)"),
     ParameterSpec('use_model_topic', True,
                   "follow the trainer's latched model topic, swapping in each new version",
+                  read_only=True),
+    ParameterSpec('source_timeout', 0.5, 'a state topic silent for longer than this (s) is '
+                  'stale: flagged on estimate_status and /diagnostics', minimum=0.01,
                   read_only=True),
 )
 
@@ -69,14 +77,17 @@ class EstimatorNode(Node):
         self._rates = Rates()
         self._counts: Counter[str] = Counter()
         self._types = rclpy_types()
+        self._last_stamp: Optional[float] = None   # s, the latest sample estimated
         self._pub_coefficients = self.create_publisher(Float64MultiArray, 'coefficients',
                                                        OUTPUT_QOS)
         self._pub_derivatives = self.create_publisher(Float64MultiArray, 'derivatives',
                                                       OUTPUT_QOS)
         self._pub_status = self.create_publisher(DiagnosticStatus, 'estimate_status', OUTPUT_QOS)
         self._install_loaded()
+        timeout = values['source_timeout']
         self._input = StateInput(self, vehicle_from(values), self._sampler_config(values),
-                                 self._on_samples, self._health)
+                                 self._on_samples, self._health, stale_timeout_s=timeout)
+        self._stale_timer = self.create_timer(min(timeout / 2.0, 0.1), self._check_sources)
         if values['use_model_topic']:
             self._model_sub = self.create_subscription(UInt8MultiArray, 'model', self._on_model,
                                                        MODEL_QOS)
@@ -124,6 +135,7 @@ class EstimatorNode(Node):
 
     def _on_samples(self, samples: list[Sample]) -> None:
         for sample in samples:
+            self._last_stamp = sample.stamp
             if self._estimator is None:
                 self._counts['no_model'] += 1
                 self._publish_status(DiagnosticStatus.ERROR, 'no model loaded', {
@@ -133,13 +145,31 @@ class EstimatorNode(Node):
             self._publish(estimate)
 
     def _publish(self, estimate: Estimate) -> None:
-        self._pub_coefficients.publish(encode(estimate.coefficient_array(), self._types))
-        self._pub_derivatives.publish(encode(estimate.derivative_array(), self._types))
         self._counts['estimates'] += 1
+        if estimate.finite:
+            self._pub_coefficients.publish(encode(estimate.coefficient_array(), self._types))
+            self._pub_derivatives.publish(encode(estimate.derivative_array(), self._types))
+        else:
+            self._warn('non_finite_estimate', f'at {estimate.stamp:.3f} s: not published')
         if not estimate.valid:
             self._counts['invalid'] += 1
         level, message, values = estimate.status()
         self._publish_status(bytes([level]), message, values)
+
+    def _check_sources(self) -> None:
+        """Timer: flag topics that went silent (once) and log those that resumed."""
+        went, back = self._input.sources.update()
+        if went:
+            timeout = self._input.sources.timeout_s
+            text = f'stale: {", ".join(went)} silent for more than {timeout:g} s'
+            self._warn('stale_source', text)
+            if self._last_stamp is not None:
+                version = '' if self._estimator is None else str(self._estimator.model.version)
+                self._publish_status(bytes([STALE]), text, {
+                    'stamp': f'{self._last_stamp:.9f}', 'valid': 'false',
+                    'model_version': version})
+        if back:
+            self.get_logger().info(f'{", ".join(back)} resumed')
 
     def _publish_status(self, level: bytes, message: str, values: Mapping[str, str]) -> None:
         self._pub_status.publish(DiagnosticStatus(
@@ -169,7 +199,8 @@ class EstimatorNode(Node):
             rates=self._rates.update({**self._input.traffic, **self._counts}),
             input_age_s=self._input.input_age(), stale_after_s=STALE_AFTER_S,
             model_version=version, needs_model=True,
-            extra={'invalid fraction': invalid, 'model file': self._model_file or '-'})
+            extra={'invalid fraction': invalid, 'model file': self._model_file or '-'},
+        ) + self._input.statuses(self.get_name())
 
 
 def main(args: Optional[list[str]] = None) -> int:

@@ -5,6 +5,7 @@ package ``pkg.msg``. Conversion goes through CDR bytes, which both libraries rea
 """
 
 import importlib
+import re
 from typing import Any
 
 from rclpy.serialization import deserialize_message, serialize_message
@@ -13,16 +14,25 @@ from aero_sysid.bagio import TYPESTORE
 from aero_sysid.errors import AeroSysidError
 
 
+_PACKAGE = re.compile(r'[a-z][a-z0-9_]*')     # ROS package names (REP 144)
+_MESSAGE = re.compile(r'[A-Z][A-Za-z0-9]*')    # ROS message names
+
+
 class MessageTypeError(AeroSysidError):
     """A message type name cannot be imported as an rclpy message class."""
 
 
 def message_class(type_name: str) -> type:
-    """Return the rclpy class of ``pkg/msg/Name`` (also accepts ``pkg/Name``)."""
+    """Return the rclpy class of ``pkg/msg/Name`` (also accepts ``pkg/Name``).
+
+    The name comes from a bag or the graph, so it is data: only a ``<package>.msg`` module is
+    imported, and only a generated ROS message class is returned.
+    """
     parts = type_name.split('/')
     if len(parts) == 2:
         parts = [parts[0], 'msg', parts[1]]
-    if len(parts) != 3 or not all(parts):
+    if len(parts) != 3 or not _PACKAGE.fullmatch(parts[0]) or parts[1] != 'msg' \
+            or not _MESSAGE.fullmatch(parts[2]):
         raise MessageTypeError(f'{type_name!r} is not a message type name (pkg/msg/Name)')
     package, kind, name = parts
     try:
@@ -31,6 +41,9 @@ def message_class(type_name: str) -> type:
     except (ImportError, AttributeError):
         raise MessageTypeError(f'message type {type_name} is not installed '
                                f'(no {package}.{kind}.{name} in this Python)') from None
+    if not (isinstance(cls, type) and hasattr(cls, 'get_fields_and_field_types')
+            and hasattr(type(cls), '_TYPE_SUPPORT')):
+        raise MessageTypeError(f'{package}.{kind}.{name} is not a ROS message class')
     return cls
 
 

@@ -162,6 +162,9 @@ SAMPLER_SPECS = (
                   'how far a stamp may lead the newest accepted one, s', minimum=0.0),
     ParameterSpec('sampler.max_wait', _DEFAULT_SAMPLER.max_wait,
                   'data time a sample waits for a silent stream, s', minimum=0.0),
+    ParameterSpec('sampler.jump_threshold', _DEFAULT_SAMPLER.jump_threshold,
+                  'a stamp stepping back more than this (s) on a topic, confirmed by the IMU '
+                  'stream, is a jump of the sender clock: the sampler resets', minimum=0.0),
     ParameterSpec('sampler.min_airspeed', _DEFAULT_SAMPLER.min_airspeed,
                   'samples below this airspeed are dropped, m/s', minimum=0.0),
     ParameterSpec('sampler.max_alpha', _DEFAULT_SAMPLER.max_alpha,
@@ -172,6 +175,9 @@ SAMPLER_SPECS = (
                   minimum=0.0, maximum=math.pi / 2),
     ParameterSpec('sampler.min_dynamic_pressure', _DEFAULT_SAMPLER.min_dynamic_pressure,
                   'samples below this dynamic pressure are dropped, Pa', minimum=0.0),
+    ParameterSpec('sampler.max_specific_force', _DEFAULT_SAMPLER.max_specific_force,
+                  'IMU messages with a larger |specific force| are dropped (a glitch), m/s²; '
+                  'checked when coefficients are computed', minimum=0.0),
     ParameterSpec('sampler.air_velocity', 'auto',
                   'air_velocity topic: auto (use it once it arrives), require, ignore',
                   choices=tuple(_OPTIONAL_TOPIC), read_only=True),

@@ -64,7 +64,8 @@ class SamplerNode(Node):
             rates=self._rates.update(self._input.traffic),
             input_age_s=self._input.input_age(),
             stale_after_s=STALE_AFTER_S,
-            extra={'delay (s)': f'{self._input.sampler.delay:.3f}'})
+            extra={'delay (s)': f'{self._input.sampler.delay:.3f}'},
+        ) + self._input.statuses(self.get_name())
 
 
 def main(args: Optional[list[str]] = None) -> int:

@@ -3,13 +3,15 @@
 Samples (see :mod:`aero_sysid.sample_arrays`) are queued by the subscription and handed to an
 :class:`~aero_sysid.training.IncrementalTrainer` on a timer every ``update_period`` s, which
 also retrains for at most ``time_budget`` s once ``min_samples`` are buffered — never inside the
-subscription callback. A new model version is published as the checkpoint bytes
-(std_msgs/UInt8MultiArray, :func:`~aero_sysid.checkpoint.model_to_bytes`) on ``model``
-(transient local, depth 1: a late estimator gets the current one) and, when ``checkpoint`` is
-set, written there atomically. With ``resume`` the trainer starts from that checkpoint.
+subscription callback. The queue holds at most ``buffer_size`` samples (when updates cannot keep
+up, the oldest are dropped and counted 'queue_overflow'). A new model version is published as
+the checkpoint bytes (std_msgs/UInt8MultiArray, :func:`~aero_sysid.checkpoint.model_to_bytes`)
+on ``model`` (transient local, depth 1: a late estimator gets the current one) and, when
+``checkpoint`` is set, written there atomically. With ``resume`` the trainer starts from that
+checkpoint.
 """
 
-from collections import Counter
+from collections import Counter, deque
 from pathlib import Path
 import time
 from typing import Any, Optional
@@ -65,7 +67,7 @@ class TrainerNode(Node):
         self._health = Health()
         self._rates = Rates()
         self._counts: Counter[str] = Counter()
-        self._pending: list[SampleSet] = []
+        self._pending: deque[SampleSet] = deque(maxlen=values['buffer_size'])
         self._last_input: Optional[float] = None
         self._model_pub = self.create_publisher(UInt8MultiArray, 'model', MODEL_QOS)
         if values['resume']:
@@ -103,14 +105,17 @@ class TrainerNode(Node):
                        f'{",".join(sample.input_names)}; expected {",".join(self._names[1])} '
                        f'over {",".join(self._names[0])}')
             return
+        if len(self._pending) == self._pending.maxlen:
+            self._warn('queue_overflow', f'more than {self._pending.maxlen} samples queued '
+                       'between two updates; the oldest is dropped')
         self._pending.append(sample)
         self._counts['samples'] += 1
 
     def _update(self) -> None:
         """Timer: buffer the queued samples and, once enough, retrain within the budget."""
         if self._pending:
-            self._trainer.add(SampleSet.concatenate(self._pending))
-            self._pending = []
+            self._trainer.add(SampleSet.concatenate(list(self._pending)))
+            self._pending.clear()
         if not self._trainer.ready(self._params['min_samples']):
             return
         model = self._trainer.update(self._params['time_budget'])
