@@ -25,21 +25,19 @@ from typing import Any, Mapping, Optional
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from nav_msgs.msg import Odometry
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from aero_sysid.arrays import decode, LabelledArray
-from aero_sysid.errors import AeroSysidError, InvalidMessage
+from aero_sysid.errors import InvalidMessage
 from aero_sysid.health import Health, OK, Rates, Status, summarise, WARN
 from aero_sysid.nodes.diagnostics import DiagnosticsPublisher
 from aero_sysid.nodes.parameters import (NodeParameters, ParameterSpec, VEHICLE_SPECS,
                                          vehicle_from)
 from aero_sysid.nodes.qos import OUTPUT_QOS, STATE_QOS
-from aero_sysid.nodes.startup import startup_failed
+from aero_sysid.nodes.startup import run_node
 from aero_sysid.nodes.state_input import StateInput
 from aero_sysid.pitch_control import (Actuator, Gains, PitchControlConfig, PitchController,
                                       SCHEDULED)
@@ -227,16 +225,4 @@ class ControllerNode(Node):
 
 def main(args: Optional[list[str]] = None) -> int:
     """Run the controller node until shutdown; 1 if its parameters are refused."""
-    rclpy.init(args=args)
-    try:
-        node = ControllerNode()
-    except (AeroSysidError, KeyboardInterrupt) as exc:
-        return startup_failed('controller', exc)
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(ControllerNode, 'controller', args)

@@ -26,14 +26,12 @@ from functools import partial
 from typing import Any, Mapping, Optional
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
 from aero_sysid.arrays import encode, rclpy_types
 from aero_sysid.checkpoint import load_model, model_from_bytes
-from aero_sysid.errors import AeroSysidError, CheckpointError, ConfigError
+from aero_sysid.errors import CheckpointError, ConfigError
 from aero_sysid.estimation import Estimate, Estimator
 from aero_sysid.health import Health, Rates, STALE, Status, summarise
 from aero_sysid.model import AeroModel
@@ -41,7 +39,7 @@ from aero_sysid.nodes.diagnostics import DiagnosticsPublisher
 from aero_sysid.nodes.parameters import (NodeParameters, ParameterSpec, SAMPLER_SPECS,
                                          sampler_config_from, VEHICLE_SPECS, vehicle_from)
 from aero_sysid.nodes.qos import MODEL_QOS, OUTPUT_QOS
-from aero_sysid.nodes.startup import startup_failed
+from aero_sysid.nodes.startup import run_node
 from aero_sysid.nodes.state_input import StateInput
 from aero_sysid.sampling import Sample
 
@@ -205,16 +203,4 @@ class EstimatorNode(Node):
 
 def main(args: Optional[list[str]] = None) -> int:
     """Run the estimator node until shutdown; 1 if its parameters or model are refused."""
-    rclpy.init(args=args)
-    try:
-        node = EstimatorNode()
-    except (AeroSysidError, KeyboardInterrupt) as exc:
-        return startup_failed('estimator', exc)
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(EstimatorNode, 'estimator', args)

@@ -8,19 +8,16 @@ at run time (the sampler restarts).
 
 from typing import Any, Optional
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
 from aero_sysid.arrays import encode, rclpy_types
-from aero_sysid.errors import AeroSysidError
 from aero_sysid.health import Health, Rates, Status, summarise
 from aero_sysid.nodes.diagnostics import DiagnosticsPublisher
 from aero_sysid.nodes.parameters import (NodeParameters, SAMPLER_SPECS, sampler_config_from,
                                          VEHICLE_SPECS, vehicle_from)
 from aero_sysid.nodes.qos import SAMPLES_QOS
-from aero_sysid.nodes.startup import startup_failed
+from aero_sysid.nodes.startup import run_node
 from aero_sysid.nodes.state_input import StateInput
 from aero_sysid.sample_arrays import sample_array
 from aero_sysid.sampling import Sample
@@ -70,16 +67,4 @@ class SamplerNode(Node):
 
 def main(args: Optional[list[str]] = None) -> int:
     """Run the sampler node until shutdown; 1 if its parameters are refused."""
-    rclpy.init(args=args)
-    try:
-        node = SamplerNode()
-    except (AeroSysidError, KeyboardInterrupt) as exc:
-        return startup_failed('sampler', exc)
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(SamplerNode, 'sampler', args)

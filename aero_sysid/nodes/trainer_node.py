@@ -16,20 +16,18 @@ from pathlib import Path
 import time
 from typing import Any, Optional
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
 from aero_sysid.arrays import decode
 from aero_sysid.checkpoint import load_model, model_to_bytes, save_model
-from aero_sysid.errors import AeroSysidError, CheckpointError, ConfigError, InvalidMessage
+from aero_sysid.errors import CheckpointError, ConfigError, InvalidMessage
 from aero_sysid.health import Health, Rates, Status, summarise
 from aero_sysid.model import AeroModel
 from aero_sysid.nodes.diagnostics import DiagnosticsPublisher
 from aero_sysid.nodes.parameters import NodeParameters, ParameterSpec, SAMPLER_SPECS
 from aero_sysid.nodes.qos import MODEL_QOS, SAMPLES_QOS
-from aero_sysid.nodes.startup import startup_failed
+from aero_sysid.nodes.startup import run_node
 from aero_sysid.nodes.training_parameters import TRAINING_SPECS, training_config_from
 from aero_sysid.sample_arrays import sample_from_array
 from aero_sysid.samples import SampleSet
@@ -165,16 +163,4 @@ class TrainerNode(Node):
 
 def main(args: Optional[list[str]] = None) -> int:
     """Run the trainer node until shutdown; 1 if its parameters or checkpoint are refused."""
-    rclpy.init(args=args)
-    try:
-        node = TrainerNode()
-    except (AeroSysidError, KeyboardInterrupt) as exc:
-        return startup_failed('trainer', exc)
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(TrainerNode, 'trainer', args)
