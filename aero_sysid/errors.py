@@ -17,6 +17,10 @@ class CheckpointError(AeroSysidError):
     """A model checkpoint is corrupt, unsafe or does not match what was asked for."""
 
 
+class TrainingError(AeroSysidError):
+    """The samples cannot train a model (too few finite samples, no positive weight)."""
+
+
 class InvalidMessage(AeroSysidError, ValueError):
     """One incoming message is unusable; ``reason`` is a short counter key (e.g. ``'nan'``)."""
 

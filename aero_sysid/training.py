@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 from aero_sysid.envelope import Envelope
-from aero_sysid.errors import AeroSysidError, CheckpointError, ConfigError
+from aero_sysid.errors import CheckpointError, ConfigError, TrainingError
 from aero_sysid.model import AeroModel, ModelConfig, Standardiser
 from aero_sysid.network import ACTIVATIONS, EnsembleMLP
 from aero_sysid.sample_buffer import CoverageBuffer
@@ -638,10 +638,10 @@ def _network(n_in: int, n_out: int, config: TrainingConfig,
 def _check_samples(samples: SampleSet, minimum: int) -> SampleSet:
     clean = _finite(samples)
     if len(clean) < minimum:
-        raise AeroSysidError(f'training needs at least {minimum} finite samples, got '
+        raise TrainingError(f'training needs at least {minimum} finite samples, got '
                              f'{len(clean)} (of {len(samples)})')
     if clean.weights is not None and not np.sum(clean.weights) > 0:
-        raise AeroSysidError('training samples have no positive weight')
+        raise TrainingError('training samples have no positive weight')
     return clean
 
 
@@ -684,7 +684,7 @@ def fit_model(samples: SampleSet, config: TrainingConfig, *,
     (val_loss NaN without validation). Rows with a non-finite value are dropped.
 
     Raises:
-        AeroSysidError: fewer finite samples than the model has linear parameters + 2.
+        TrainingError: fewer finite samples than the model has linear parameters + 2.
 
     """
     start = time.perf_counter()
