@@ -23,10 +23,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--out', type=Path, default=Path('out/bench'), metavar='OUT',
                         help='folder for the JSON, plot, profiles and work files '
                         '(default: out/bench)')
-    parser.add_argument('--vehicle', type=Path, default=Path('config/rpv.yaml'), metavar='FILE',
-                        help='vehicle parameter file (default: config/rpv.yaml)')
-    parser.add_argument('--bags', type=Path, default=Path('bags'), metavar='DIR',
-                        help='shipped bags; flights missing there are simulated (default: bags)')
+    parser.add_argument('--vehicle', type=Path, metavar='FILE',
+                        help='vehicle parameter file (default: the shipped config/rpv.yaml)')
+    parser.add_argument('--bags', type=Path, metavar='DIR',
+                        help='bags folder; flights missing there are simulated '
+                        '(default: the shipped bags)')
     parser.add_argument('--only', nargs='+', choices=GROUPS, metavar='GROUP',
                         help=f'run only these groups ({", ".join(GROUPS)})')
 
@@ -35,7 +36,10 @@ def run(args: argparse.Namespace) -> int:
     """Run the benchmarks; 0 when every group was measured (targets may still be missed)."""
     from aero_sysid.benchmarks import suite
     from aero_sysid.errors import ConfigError
+    from aero_sysid.shipped import shipped_path
 
+    args.vehicle = args.vehicle or shipped_path('config/rpv.yaml')
+    args.bags = args.bags or shipped_path('bags')
     if not args.vehicle.is_file():
         raise ConfigError(f'{args.vehicle}: vehicle parameter file not found')
 
