@@ -98,16 +98,20 @@ def _deep_merge(into: dict[str, Any], new: Mapping[str, Any]) -> None:
             into[key] = value
 
 
-def load_parameter_file(path: 'str | Path') -> dict[str, Any]:
-    """Read a ROS 2 YAML parameter file and return its merged parameter tree."""
+def read_parameter_document(path: 'str | Path') -> Any:
+    """The parsed YAML of a parameter file; ConfigError naming the file if it cannot be read."""
     p = Path(path)
     try:
-        document = yaml.safe_load(p.read_text())
+        return yaml.safe_load(p.read_text())
     except FileNotFoundError:
         raise ConfigError(f'{p}: parameter file not found') from None
     except (OSError, yaml.YAMLError) as exc:
         raise ConfigError(f'{p}: cannot read parameter file ({exc})') from None
-    return parameter_block(document, p)
+
+
+def load_parameter_file(path: 'str | Path') -> dict[str, Any]:
+    """Read a ROS 2 YAML parameter file and return its merged parameter tree."""
+    return parameter_block(read_parameter_document(path), path)
 
 
 def load_vehicle(path: 'str | Path') -> Vehicle:

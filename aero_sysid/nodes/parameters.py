@@ -20,13 +20,12 @@ from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterVal
                               ParameterUninitializedException)
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-import yaml
 
 from aero_sysid.differentiation import MODES
 from aero_sysid.errors import ConfigError
 from aero_sysid.samples import ALL_COEFFICIENTS, CONTROL_INPUTS, KINEMATIC_INPUTS
 from aero_sysid.sampling import SamplerConfig
-from aero_sysid.vehicle import Vehicle
+from aero_sysid.vehicle import read_parameter_document, Vehicle
 
 _TYPE_WORDS = {
     Parameter.Type.BOOL: 'a bool', Parameter.Type.INTEGER: 'an integer',
@@ -211,12 +210,7 @@ def parameter_file_values(path: 'str | Path', node_name: str,
         ConfigError: the file cannot be read or is not a ROS 2 parameter file.
     """
     p = Path(path)
-    try:
-        document = yaml.safe_load(p.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f'{p}: parameter file not found') from None
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f'{p}: cannot read parameter file ({exc})') from None
+    document = read_parameter_document(p)
     if not isinstance(document, dict):
         raise ConfigError(f'{p}: not a ROS 2 parameter file (expected a mapping at top level)')
     flat: dict[str, Any] = {}
