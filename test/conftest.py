@@ -31,3 +31,15 @@ def repo_root() -> Path:
 def vehicle_file() -> Path:
     """The shipped RPV parameter file."""
     return REPO / 'config' / 'rpv.yaml'
+
+
+@pytest.fixture
+def context():
+    """A private rclpy context for in-process node tests, shut down afterwards."""
+    from rclpy.context import Context
+    import rclpy
+
+    ctx = Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)

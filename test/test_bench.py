@@ -125,7 +125,7 @@ def test_scaling_exponent_of_a_power_law():
 def test_loop_bag_continues_the_stamps(tmp_path, repo_root):
     source = repo_root / 'bags' / 'validation_noisy'
     if not (source / 'metadata.yaml').exists():
-        pytest.skip('shipped bags not generated')
+        pytest.fail('shipped bags missing (aero-sysid make-bags)')
     seconds = scaling.loop_bag(source, tmp_path / 'looped', 1.0)
     with open_bag(source) as reader:
         single = sum(c.msgcount for c in reader.connections if c.topic == 'imu')

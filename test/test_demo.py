@@ -20,7 +20,7 @@ PNG = b'\x89PNG\r\n\x1a\n'
 @pytest.fixture(scope='module')
 def demo(tmp_path_factory, repo_root):
     if not (repo_root / 'bags' / 'baseline_clean' / 'metadata.yaml').exists():
-        pytest.skip('shipped bags not built (aero-sysid make-bags)')
+        pytest.fail('shipped bags missing (aero-sysid make-bags)')
     out = tmp_path_factory.mktemp('demo') / 'out'
     run = subprocess.run([sys.executable, '-m', 'aero_sysid.cli', 'demo', '--quick', '--out',
                           str(out)], capture_output=True, text=True, timeout=300)

@@ -66,14 +66,6 @@ def model_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
-@pytest.fixture
-def context():
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
 def _vehicle() -> list[Parameter]:
     return [Parameter(f'vehicle.{k}', value=v) for k, v in VEHICLE.to_parameters().items()]
 

@@ -192,14 +192,6 @@ def _vehicle_overrides() -> list[Parameter]:
             for k, v in load_vehicle(PARAMS).to_parameters().items()]
 
 
-@pytest.fixture
-def context():
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
 def test_estimator_swaps_models_from_the_topic_and_refuses_a_corrupt_one(flight, context):
     vehicle = load_vehicle(PARAMS)
     samples = sample_bag(flight['bag'], vehicle, SamplerConfig(with_coefficients=False))

@@ -33,7 +33,7 @@ def test_command_writes_figure_and_table(sweep):
 
 def test_zero_noise_is_the_shipped_clean_variant(sweep, repo_root, vehicle_file):
     if not (repo_root / 'bags' / 'baseline_clean' / 'metadata.yaml').exists():
-        pytest.skip('shipped bags not built (aero-sysid make-bags)')
+        pytest.fail('shipped bags missing (aero-sysid make-bags)')
     _, s = sweep
     clean = run_variant(repo_root / 'bags', 'clean', load_vehicle(vehicle_file), QUICK)
     swept = s['results']['0x']['evaluations']['validation_0x']

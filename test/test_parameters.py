@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 from rcl_interfaces.msg import ParameterType
 import rclpy
-from rclpy.context import Context
 from rclpy.parameter import Parameter
 from ros_helpers import BIN, REPO
 import yaml
@@ -69,14 +68,6 @@ def test_missing_vehicle_block_names_the_missing_parameters():
     assert result.returncode == 1
     assert 'vehicle parameter(s) missing: vehicle.mass' in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
-
-
-@pytest.fixture
-def context():
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 def _vehicle_overrides() -> list[Parameter]:

@@ -33,7 +33,7 @@ def vehicle(vehicle_file):
 def bags(repo_root):
     path = repo_root / 'bags'
     if not (path / 'baseline_clean' / 'metadata.yaml').exists():
-        pytest.skip('shipped bags not built (aero-sysid make-bags)')
+        pytest.fail('shipped bags missing (aero-sysid make-bags)')
     return path
 
 
