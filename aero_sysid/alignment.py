@@ -98,6 +98,8 @@ class StampAligner:
         self._start: Optional[int] = None        # first stamp seen since the last reset
         self._ended = False                      # flush: no more records will come
         self._last_imu: Optional[int] = None
+        # the first pending sample's stamp and the streams aligned onto it so far
+        self._head: Optional[tuple[int, dict[str, np.ndarray]]] = None
         self._on_drop = on_drop
 
     def add(self, record: Record) -> list[AlignedState]:
@@ -142,13 +144,16 @@ class StampAligner:
         self._start = None
         self._ended = False
         self._last_imu = None
+        self._head = None
 
     def _in_grace(self, stamp: int) -> bool:
         """Whether ``stamp`` lies within the start grace (so optional streams are awaited)."""
         return (self.start_grace_ns is not None and self._start is not None
                 and stamp - self._start <= self.start_grace_ns)
 
-    def _required(self, stamp: int) -> list[str]:
+    def _required(self, stamp: int) -> Sequence[str]:
+        if not self._auto:
+            return self._always
         auto = []
         for kind in self._auto:
             first = self._streams[kind].first
@@ -166,10 +171,14 @@ class StampAligner:
         while self._pending:
             imu = self._pending[0]
             t = imu.stamp_ns
-            values = {'imu': imu.values}
+            if self._head is None or self._head[0] != t:
+                self._head = (t, {'imu': imu.values})
+            values = self._head[1]   # what is interpolated once stays so: kept while waiting
             waiting = []
             failed = None
             for kind in self._required(t):
+                if kind in values:
+                    continue
                 result = self._interpolate(kind, t)
                 if result is None:
                     waiting.append(kind)
@@ -230,11 +239,14 @@ class StampAligner:
 
 def _lagrange(stamps: Sequence[int], values: Sequence[np.ndarray], t: int) -> np.ndarray:
     """The polynomial through ``(stamps[j], values[j])`` (2 to 4 points) evaluated at ``t``."""
-    out = np.zeros_like(values[0], dtype=float)
-    for j, (tj, vj) in enumerate(zip(stamps, values)):
+    weights = []
+    for j, tj in enumerate(stamps):
         weight = 1.0
         for m, tm in enumerate(stamps):
             if m != j:
                 weight *= (t - tm) / (tj - tm)  # differences of integer ns: no cancellation
-        out = out + weight * vj
+        weights.append(weight)
+    out = weights[0] * values[0]
+    for weight, value in zip(weights[1:], values[1:]):
+        out = out + weight * value
     return out

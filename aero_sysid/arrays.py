@@ -108,3 +108,38 @@ def rclpy_types() -> MessageTypes:
 
     return MessageTypes(array, MultiArrayLayout, MultiArrayDimension)
 
+
+
+class ArraySerialiser:
+    """CDR bytes of labelled arrays with fixed labels, without building a message per array.
+
+    Everything before the values (the layout with its labels, the value count) is the same for
+    every array with these ``rows`` and ``cols``; it is serialised once through ``serialise``
+    (e.g. a rosbags typestore's ``serialize_cdr`` of the :func:`encode` message) and each array's
+    values are appended as little-endian float64, which is what ``serialise`` itself writes.
+
+    Raises:
+        ValueError: ``serialise`` does not end the bytes with the values (a foreign encoder).
+    """
+
+    def __init__(self, rows: tuple[str, ...], cols: Optional[tuple[str, ...]],
+                 types: MessageTypes, serialise: Callable[[Any], bytes]) -> None:
+        self.shape = (len(rows),) if cols is None else (len(rows), len(cols))
+        probe = np.arange(1, 1 + int(np.prod(self.shape)), dtype='<f8').reshape(self.shape) / 8
+        data = bytes(serialise(encode(LabelledArray(probe, rows, cols), types)))
+        tail = probe.tobytes()
+        prefix = data[:-len(tail)]
+        count = (len(tail) // 8).to_bytes(4, 'little')
+        padded = prefix.endswith(count + bytes(4)) and (len(prefix) - 4) % 8 == 0
+        if data[:2] != b'\x00\x01' or not data.endswith(tail) \
+                or not (prefix.endswith(count) and (len(prefix) - 4) % 8 == 0 or padded):
+            raise ValueError('the serialiser does not write little-endian CDR ending in the '
+                             'values')
+        self._prefix = prefix
+
+    def __call__(self, values: np.ndarray) -> bytes:
+        """The CDR bytes of the Float64MultiArray carrying ``values`` (``shape``)."""
+        values = np.asarray(values)
+        if values.shape != self.shape:
+            raise ValueError(f'values of shape {values.shape}, expected {self.shape}')
+        return self._prefix + values.astype('<f8', copy=False).tobytes()

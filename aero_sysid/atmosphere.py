@@ -12,7 +12,7 @@ GRAVITY = 9.80665               # m/s², standard gravity
 
 def isa_density(altitude_m: 'float | np.ndarray') -> 'float | np.ndarray':
     """Air density (kg/m³) at geopotential altitude above mean sea level (m), valid to 11 km."""
-    h = np.clip(altitude_m, -500.0, 11000.0)
+    h = np.minimum(np.maximum(altitude_m, -500.0), 11000.0)
     temperature = SEA_LEVEL_TEMPERATURE - LAPSE_RATE * h
     exponent = GRAVITY / (LAPSE_RATE * GAS_CONSTANT) - 1.0
     return SEA_LEVEL_DENSITY * (temperature / SEA_LEVEL_TEMPERATURE) ** exponent

@@ -12,8 +12,8 @@ import shutil
 from typing import Any, Collection, Iterator, Optional
 
 from rosbags.highlevel import AnyReader, AnyReaderError
-from rosbags.rosbag2 import (CompressionFormat, CompressionMode, ReaderError, StoragePlugin,
-                             Writer, WriterError)
+from rosbags.rosbag2 import (CompressionFormat, CompressionMode, Reader, ReaderError,
+                             StoragePlugin, Writer, WriterError)
 from rosbags.typesys import Stores, get_typestore
 
 from aero_sysid.errors import BagError
@@ -30,15 +30,20 @@ def _one_line(exc: BaseException) -> str:
 
 
 @contextmanager
-def open_bag(path: 'str | Path') -> Iterator[AnyReader]:
-    """Open a rosbag2 directory for reading; raises BagError naming the bag on any fault."""
+def open_bag(path: 'str | Path', *, serialised: bool = False) -> Iterator[Any]:
+    """Open a rosbag2 directory for reading; raises BagError naming the bag on any fault.
+
+    The reader is a rosbags ``AnyReader`` (which deserialises), or with ``serialised`` the
+    plain rosbag2 ``Reader``, which opens faster and hands out the stored CDR bytes only. Both
+    have ``connections`` and ``messages(connections=...)``.
+    """
     p = Path(path)
     if not p.exists():
         raise BagError(f'{p}: no such bag')
     if p.is_dir() and not (p / 'metadata.yaml').exists():
         raise BagError(f'{p}: not a rosbag2 (no metadata.yaml; was the recorder killed?)')
     try:
-        reader = AnyReader([p], default_typestore=TYPESTORE)
+        reader = Reader(p) if serialised else AnyReader([p], default_typestore=TYPESTORE)
         reader.open()
     except (AnyReaderError, ReaderError, FileNotFoundError, OSError, ValueError, KeyError) as exc:
         raise BagError(f'{p}: cannot open bag ({_one_line(exc)})') from None
@@ -52,20 +57,22 @@ def open_bag(path: 'str | Path') -> Iterator[AnyReader]:
 
 def bag_topics(path: 'str | Path') -> dict[str, str]:
     """Topic name → message type of every connection in the bag."""
-    with open_bag(path) as reader:
+    with open_bag(path, serialised=True) as reader:
         return {c.topic: c.msgtype for c in reader.connections}
 
 
 def read_messages(path: 'str | Path', topics: Optional[Collection[str]] = None,
-                  require: Collection[str] = ()) -> Iterator[tuple[str, int, Any]]:
+                  require: Collection[str] = (), *,
+                  serialised: bool = False) -> Iterator[tuple[str, int, Any]]:
     """Yield ``(topic, log_time_ns, message)`` in log-time order, deserialised.
 
     ``topics`` limits what is read (None: everything); each topic in ``require`` must be present
     or BagError is raised before anything is yielded. A message that cannot be deserialised, or a
-    storage that ends early (a truncated file), raises BagError naming the bag.
+    storage that ends early (a truncated file), raises BagError naming the bag. ``serialised``:
+    yield each message's CDR bytes as stored instead (the caller decodes them).
     """
     p = Path(path)
-    with open_bag(p) as reader:
+    with open_bag(p, serialised=serialised) as reader:
         present = {c.topic for c in reader.connections}
         missing = sorted(set(require) - present)
         if missing:
@@ -75,6 +82,9 @@ def read_messages(path: 'str | Path', topics: Optional[Collection[str]] = None,
             return
         try:
             for conn, log_time, raw in reader.messages(connections=conns):
+                if serialised:
+                    yield conn.topic, log_time, raw
+                    continue
                 try:
                     msg = reader.deserialize(raw, conn.msgtype)
                 except Exception as exc:  # noqa: BLE001 - any decoding fault is a bag fault
@@ -134,12 +144,20 @@ class BagWriter:
 
     def write(self, topic: str, log_time_ns: int, msg: Any) -> None:
         """Serialise ``msg`` (a rosbags typestore message) and append it on ``topic``."""
+        self.write_serialised(topic, msg.__msgtype__, log_time_ns,
+                              TYPESTORE.serialize_cdr(msg, msg.__msgtype__))
+
+    def write_serialised(self, topic: str, msgtype: str, log_time_ns: int,
+                         data: 'bytes | memoryview') -> None:
+        """Append one message of ``msgtype`` already in its CDR bytes on ``topic``."""
         assert self._writer is not None, 'BagWriter used outside its with block'
         conn = self._connections.get(topic)
         if conn is None:
-            conn = self._writer.add_connection(topic, msg.__msgtype__, typestore=TYPESTORE)
+            conn = self._writer.add_connection(topic, msgtype, typestore=TYPESTORE)
             self._connections[topic] = conn
-        self._writer.write(conn, int(log_time_ns), TYPESTORE.serialize_cdr(msg, msg.__msgtype__))
+        elif conn.msgtype != msgtype:
+            raise BagError(f'{self.out}: {topic} is {conn.msgtype}, not {msgtype}')
+        self._writer.write(conn, int(log_time_ns), data)
 
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
         writer, self._writer = self._writer, None

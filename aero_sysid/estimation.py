@@ -15,18 +15,20 @@ import numpy as np
 from aero_sysid.arrays import LabelledArray
 from aero_sysid.errors import CheckpointError
 from aero_sysid.model import AeroModel
+from aero_sysid.records import NS_PER_S
 from aero_sysid.sampling import Sample
 
 
 @dataclass(frozen=True)
 class Estimate:
-    """Coefficients (n_out,) and Jacobian ∂coefficient/∂input (n_out, n_in) at ``stamp`` (s).
+    """Coefficients (n_out,) and Jacobian ∂coefficient/∂input (n_out, n_in) at ``stamp_ns``.
 
     Derivatives are in the inputs' units (1/rad for angles, s/m for airspeed, per unit of a
-    non-dimensional rate). ``reason`` is '' when ``valid``.
+    non-dimensional rate). ``reason`` is '' when ``valid``. ``finite``: every coefficient and
+    derivative is finite (only then is the estimate published).
     """
 
-    stamp: float
+    stamp_ns: int
     coefficients: np.ndarray
     jacobian: np.ndarray
     valid: bool
@@ -34,11 +36,12 @@ class Estimate:
     coefficient_names: tuple[str, ...]
     input_names: tuple[str, ...]
     model_version: int
+    finite: bool
 
     @property
-    def finite(self) -> bool:
-        """Whether every coefficient and derivative is finite (only then is it published)."""
-        return bool(np.all(np.isfinite(self.coefficients)) and np.all(np.isfinite(self.jacobian)))
+    def stamp(self) -> float:
+        """The state sample's stamp (s)."""
+        return self.stamp_ns / NS_PER_S
 
     def status(self) -> tuple[int, str, dict[str, str]]:
         """The ``estimate_status`` content: level, message and key/values.
@@ -46,7 +49,8 @@ class Estimate:
         Level 0 (OK) when valid, 1 (WARN) when outside the envelope, 2 (ERROR) when not finite;
         message 'ok' or the reason; values ``stamp`` (s), ``valid`` and ``model_version``.
         """
-        values = {'stamp': f'{self.stamp:.9f}', 'valid': 'true' if self.valid else 'false',
+        sec, nanosec = divmod(self.stamp_ns, NS_PER_S)
+        values = {'stamp': f'{sec}.{nanosec:09d}', 'valid': 'true' if self.valid else 'false',
                   'model_version': str(self.model_version)}
         if self.valid:
             return 0, 'ok', values
@@ -87,14 +91,34 @@ class Estimator:
             x = x[self._order]
         with np.errstate(all='ignore'):   # overflow is reported as a non-finite estimate
             y, jacobian = self.model.evaluate_one(x)
-            inside = self.model.in_envelope(x)
+            inside = bool(self.model.in_envelope(x))
+        return self._estimate(sample.stamp_ns, x, y, jacobian, inside)
+
+    def estimate_many(self, samples: Sequence[Sample]) -> list[Estimate]:
+        """:meth:`estimate` of each sample, with the network evaluated over all at once."""
+        if not samples:
+            return []
+        x = np.array([s.inputs for s in samples], dtype=np.float64)         # (N, n_in)
+        if self._order is not None:
+            x = x[:, self._order]
+        with np.errstate(all='ignore'):
+            y, jacobian = self.model.evaluate(x)                             # (N, n_out, n_in)
+            inside = np.asarray(self.model.in_envelope(x), dtype=bool).tolist()
+        finite = (np.isfinite(y).all(axis=1) & np.isfinite(jacobian).all(axis=(1, 2))).tolist()
+        return [self._estimate(s.stamp_ns, x[i], y[i], jacobian[i], inside[i], finite[i])
+                for i, s in enumerate(samples)]
+
+    def _estimate(self, stamp_ns: int, x: np.ndarray, y: np.ndarray, jacobian: np.ndarray,
+                  inside: bool, finite: Optional[bool] = None) -> Estimate:
+        if finite is None:
+            finite = bool(np.isfinite(y).all() and np.isfinite(jacobian).all())
         reason = ''
-        if not (np.all(np.isfinite(y)) and np.all(np.isfinite(jacobian))):
+        if not finite:
             reason = 'non-finite estimate'
         elif not inside:
             reason = 'outside the training envelope: ' + self._where(x)
-        return Estimate(sample.stamp, y, jacobian, not reason, reason, self.model.output_names,
-                        self.model.input_names, self.model.version)
+        return Estimate(stamp_ns, y, jacobian, not reason, reason, self.model.output_names,
+                        self.model.input_names, self.model.version, finite)
 
     def _where(self, x: np.ndarray) -> str:
         env = self.model.envelope

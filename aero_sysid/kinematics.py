@@ -24,11 +24,13 @@ def air_data(velocity_air: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     ``velocity_air`` (N, 3): the vehicle's velocity relative to the air mass, body FRD (m/s).
     α = atan2(w, u), β = asin(v / V) (0 where V = 0).
     """
-    u, v, w = np.moveaxis(np.asarray(velocity_air, dtype=float), -1, 0)
+    velocity_air = np.asarray(velocity_air, dtype=float)
+    u, v, w = velocity_air[..., 0], velocity_air[..., 1], velocity_air[..., 2]
     airspeed = np.sqrt(u * u + v * v + w * w)
     alpha = np.arctan2(w, u)
     with np.errstate(invalid='ignore', divide='ignore'):
-        beta = np.where(airspeed > 0.0, np.arcsin(np.clip(v / airspeed, -1.0, 1.0)), 0.0)
+        sine = np.minimum(np.maximum(v / airspeed, -1.0), 1.0)
+        beta = np.where(airspeed > 0.0, np.arcsin(sine), 0.0)
     return airspeed, alpha, beta
 
 

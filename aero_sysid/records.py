@@ -10,14 +10,13 @@ by :data:`FIELDS`. Vectors are converted from REP-103 base_link (FLU) to aerospa
 here, once, with :mod:`aero_sysid.frames`.
 """
 
-from dataclasses import dataclass
 import math
 import operator
-from typing import Any, Sequence
+from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 
-from aero_sysid import frames
+from aero_sysid import cdr, frames
 from aero_sysid.errors import InvalidMessage
 
 KINDS = ('imu', 'odom', 'controls', 'air_velocity', 'thrust')
@@ -34,13 +33,30 @@ NS_PER_S = 1_000_000_000
 MAX_SEC = 2**31 - 1  # builtin_interfaces/Time.sec is an int32
 
 
-@dataclass(frozen=True)
-class Record:
+class Record(NamedTuple):
     """One validated message: ``stamp_ns`` (header stamp, ns) and ``values`` laid out per kind."""
 
     kind: str
     stamp_ns: int
     values: np.ndarray  # (n_fields,)
+
+
+# The message type of each kind (the interface's types; rosbag2 names).
+MESSAGE_TYPES = {
+    'imu': 'sensor_msgs/msg/Imu',
+    'odom': 'nav_msgs/msg/Odometry',
+    'controls': cdr.JOINT_STATE,
+    'air_velocity': 'geometry_msgs/msg/Vector3Stamped',
+    'thrust': 'geometry_msgs/msg/WrenchStamped',
+}
+# The message fields each kind's record is built from, in order (controls: names, positions).
+_FIELDS = {kind: cdr.FIELDS[t] for kind, t in MESSAGE_TYPES.items() if t in cdr.FIELDS}
+_GETTERS = {kind: operator.attrgetter(*names) for kind, names in _FIELDS.items()}
+_FLU_TO_FRD = np.diag(frames.FLU_TO_FRD)               # (3,) signs
+_SIGNS = {'imu': np.tile(_FLU_TO_FRD, 2), 'air_velocity': _FLU_TO_FRD,
+          'thrust': np.tile(_FLU_TO_FRD, 2)}
+_ODOM_SIGNS = np.concatenate([[1.0], _FLU_TO_FRD])      # altitude, then the velocity
+_MALFORMED = (AttributeError, TypeError, ValueError, OverflowError, IndexError, KeyError)
 
 
 def parse(kind: str, msg: Any, control_names: Sequence[str] = ()) -> Record:
@@ -51,42 +67,78 @@ def parse(kind: str, msg: Any, control_names: Sequence[str] = ()) -> Record:
     'malformed', 'bad_stamp', 'zero_stamp', 'nan', 'zero_quaternion', 'joint_mismatch',
     'missing_control'.
     """
+    _check_kind(kind)
     try:
-        stamp = stamp_ns(msg.header.stamp)
-        if kind == 'imu':
-            values = np.concatenate([
-                frames.flu_to_frd(_vector(msg.angular_velocity, 'angular_velocity')),
-                frames.flu_to_frd(_vector(msg.linear_acceleration, 'linear_acceleration'))])
-        elif kind == 'odom':
-            _check_quaternion(msg.pose.pose.orientation, 'pose.pose.orientation')
-            altitude = _finite(msg.pose.pose.position.z, 'pose.pose.position.z')
-            velocity = frames.flu_to_frd(_vector(msg.twist.twist.linear, 'twist.twist.linear'))
-            values = np.concatenate([[altitude], velocity])
-        elif kind == 'controls':
-            values = _joint_positions(msg.name, msg.position, control_names)
-        elif kind == 'air_velocity':
-            values = frames.flu_to_frd(_vector(msg.vector, 'vector'))
-        elif kind == 'thrust':
-            values = np.concatenate([
-                frames.flu_to_frd(_vector(msg.wrench.force, 'wrench.force')),
-                frames.flu_to_frd(_vector(msg.wrench.torque, 'wrench.torque'))])
-        else:
-            raise ValueError(f'unknown message kind {kind!r} (expected one of {", ".join(KINDS)})')
+        stamp = msg.header.stamp
+        numbers = ((msg.name, msg.position) if kind == 'controls'
+                   else _GETTERS[kind](msg))
+        return _record(kind, stamp.sec, stamp.nanosec, numbers, control_names)
     except InvalidMessage:
         raise
-    except (AttributeError, TypeError, ValueError, OverflowError, IndexError, KeyError) as exc:
+    except _MALFORMED as exc:
         raise InvalidMessage('malformed', f'{type(exc).__name__}: {exc}') from None
-    return Record(kind, stamp, values)
+
+
+def parse_serialised(kind: str, data: bytes, control_names: Sequence[str] = ()) -> Record:
+    """:func:`parse` for a message still in its CDR bytes (a bag's or a raw subscription's).
+
+    Reads only the fields the record needs (:mod:`aero_sysid.cdr`), so it is several times
+    faster than deserialising; the record and the rejections are those of :func:`parse`.
+    """
+    _check_kind(kind)
+    try:
+        sec, nanosec, numbers = cdr.read_fields(MESSAGE_TYPES[kind], data)
+        return _record(kind, sec, nanosec, numbers, control_names)
+    except InvalidMessage:
+        raise
+    except _MALFORMED as exc:
+        raise InvalidMessage('malformed', f'{type(exc).__name__}: {exc}') from None
+
+
+def _check_kind(kind: str) -> None:
+    if kind not in MESSAGE_TYPES:
+        raise ValueError(f'unknown message kind {kind!r} (expected one of {", ".join(KINDS)})')
+
+
+def _record(kind: str, sec: Any, nanosec: Any, numbers: Any,
+            control_names: Sequence[str]) -> Record:
+    """The record of one message's stamp and fields (``numbers`` in the order of _FIELDS)."""
+    stamp = _stamp_ns(sec, nanosec)
+    if kind == 'controls':
+        names, positions = numbers
+        return Record(kind, stamp, _joint_positions(names, positions, control_names))
+    values = _finite_array(numbers, _FIELDS[kind])
+    if kind == 'odom':
+        if math.sqrt(float(values[:4] @ values[:4])) < frames.MIN_QUATERNION_NORM:
+            raise InvalidMessage('zero_quaternion', 'pose.pose.orientation has zero norm')
+        return Record(kind, stamp, values[4:] * _ODOM_SIGNS)
+    return Record(kind, stamp, values * _SIGNS[kind])
 
 
 def stamp_ns(stamp: Any) -> int:
     """Integer nanoseconds of a ``builtin_interfaces/Time``; rejects zero and invalid stamps."""
-    sec, nanosec = operator.index(stamp.sec), operator.index(stamp.nanosec)  # ints only
+    return _stamp_ns(stamp.sec, stamp.nanosec)
+
+
+def _stamp_ns(sec: Any, nanosec: Any) -> int:
+    sec, nanosec = operator.index(sec), operator.index(nanosec)  # ints only
     if not 0 <= sec <= MAX_SEC or not 0 <= nanosec < NS_PER_S:
         raise InvalidMessage('bad_stamp', f'header.stamp sec={sec} nanosec={nanosec}')
     if sec == 0 and nanosec == 0:
         raise InvalidMessage('zero_stamp', 'header.stamp is zero (clock not set?)')
     return sec * NS_PER_S + nanosec
+
+
+def _finite_array(numbers: Sequence[Any], names: Sequence[str]) -> np.ndarray:
+    """``numbers`` as a float array; a text value is malformed, a NaN/Inf one 'nan' (named)."""
+    try:
+        if all(map(math.isfinite, numbers)):   # per element: no overflow, no text
+            return np.array(numbers, dtype=float)
+    except TypeError:
+        pass
+    for name, value in zip(names, numbers):   # the fault, named
+        _finite(value, name)
+    raise ValueError(f'expected {len(names)} numbers, got {numbers!r}')
 
 
 def _finite(value: Any, name: str) -> float:
@@ -96,19 +148,6 @@ def _finite(value: Any, name: str) -> float:
     if not math.isfinite(number):
         raise InvalidMessage('nan', f'{name} is {number}')
     return number
-
-
-def _vector(v: Any, name: str) -> np.ndarray:
-    return np.array([_finite(v.x, f'{name}.x'), _finite(v.y, f'{name}.y'),
-                     _finite(v.z, f'{name}.z')])
-
-
-def _check_quaternion(q: Any, name: str) -> None:
-    """Finite and non-zero (a non-unit quaternion is fine: it is normalised where used)."""
-    xyzw = np.array([_finite(q.x, f'{name}.x'), _finite(q.y, f'{name}.y'),
-                     _finite(q.z, f'{name}.z'), _finite(q.w, f'{name}.w')])
-    if np.linalg.norm(xyzw) < frames.MIN_QUATERNION_NORM:
-        raise InvalidMessage('zero_quaternion', f'{name} has zero norm')
 
 
 def _joint_positions(names: Sequence[Any], positions: Sequence[Any],
@@ -233,10 +272,13 @@ class JumpDetector:
 
     def release(self) -> None:
         """The held records were strays (the current timeline goes on)."""
-        self._strays += self._held
-        self._held, self._chain = [], []
+        if self._held:
+            self._strays += self._held
+            self._held, self._chain = [], []
 
     def strays(self) -> list[tuple[Record, InvalidMessage]]:
         """Records found to be strays since the previous call, with their refusals."""
+        if not self._strays:
+            return []
         out, self._strays = self._strays, []
         return out

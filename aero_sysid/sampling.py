@@ -13,7 +13,7 @@ from dataclasses import dataclass, replace
 import math
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Mapping, Optional, Sequence
+from typing import Any, Callable, Iterable, Mapping, Optional, Sequence
 
 import numpy as np
 
@@ -24,12 +24,14 @@ from aero_sysid.atmosphere import GRAVITY
 from aero_sysid.bagio import bag_topics, read_messages
 from aero_sysid.differentiation import MODES, StreamingDifferentiator
 from aero_sysid.errors import BagError, ConfigError, InvalidMessage
-from aero_sysid.records import JumpDetector, KINDS, NS_PER_S, parse, Record, StampGuard
+from aero_sysid.records import (JumpDetector, KINDS, NS_PER_S, parse, parse_serialised, Record,
+                                StampGuard)
 from aero_sysid.samples import (ALL_COEFFICIENTS, CONTROL_INPUTS, DEFAULT_COEFFICIENTS,
                                 DEFAULT_INPUTS, KINEMATIC_INPUTS, SampleSet)
 from aero_sysid.vehicle import Vehicle
 
 DEFAULT_TOPICS = {kind: kind for kind in KINDS}
+_ACCEPTED = {kind: f'accepted_{kind}' for kind in KINDS}   # counter keys
 TRUTH_TOPICS = ('truth/coefficients', 'truth/derivatives', 'truth/inputs')
 
 
@@ -145,11 +147,19 @@ def _check_names(field: str, names: tuple[str, ...], known: tuple[str, ...]) -> 
 
 @dataclass(frozen=True)
 class Sample:
-    """One sample at the IMU ``stamp`` (s): inputs (n_in,) and coefficients (n_out,) or None."""
+    """One sample at the IMU ``stamp`` (s): inputs (n_in,) and coefficients (n_out,) or None.
+
+    ``stamp_ns``: the same stamp exactly, in integer ns (default: ``stamp`` rounded to ns).
+    """
 
     stamp: float
     inputs: np.ndarray
     coefficients: Optional[np.ndarray]
+    stamp_ns: int = -1
+
+    def __post_init__(self) -> None:
+        if self.stamp_ns < 0:
+            object.__setattr__(self, 'stamp_ns', int(round(self.stamp * NS_PER_S)))
 
 
 @dataclass(frozen=True)
@@ -194,6 +204,7 @@ class CoefficientSampler:
                                      self._drop, config.interpolation,
                                      start_grace=config.max_gap if config.with_coefficients
                                      else None)
+        self._deferred: Optional[list[AlignedState]] = None   # states add_many processes later
         self._differentiator: Optional[StreamingDifferentiator] = None
         if config.differentiates:
             self._differentiator = StreamingDifferentiator(
@@ -221,14 +232,41 @@ class CoefficientSampler:
         A bad message is counted and dropped, never raised. Raises ValueError only for a
         ``kind`` that is not one of :data:`aero_sysid.records.KINDS` (a programming error).
         """
+        return self._take(kind, msg, parse)
+
+    def add_serialised(self, kind: str, data: bytes) -> list[Sample]:
+        """:meth:`add` for a message in its CDR bytes (a bag's, or a raw subscription's)."""
+        return self._take(kind, data, parse_serialised)
+
+    def add_many(self, messages: Iterable[tuple[str, Any]], *,
+                 serialised: bool = False) -> list[Sample]:
+        """:meth:`add` each ``(kind, message)`` in turn; return every sample they completed.
+
+        The samples, counters and state afterwards are those of calling :meth:`add` (or
+        :meth:`add_serialised`) once per message; the numerical work is done once over all the
+        aligned states instead of once per message, which is what makes offline replay fast.
+        """
+        read = parse_serialised if serialised else parse
+        out: list[Sample] = []
+        self._deferred = []
+        try:
+            for kind, msg in messages:
+                out += self._take(kind, msg, read)
+            out += self._settle()
+        finally:
+            self._deferred = None
+        return out
+
+    def _take(self, kind: str, msg: Any, read: Callable[..., Record]) -> list[Sample]:
         if kind not in KINDS:
             raise ValueError(f'unknown message kind {kind!r} (expected one of {", ".join(KINDS)})')
         if kind not in self._kinds:
             self._counters[f'ignored_{kind}'] += 1
             return []
         try:
-            record = parse(kind, msg, self._controls)
-            self._check_specific_force(record)
+            record = read(kind, msg, self._controls)
+            if kind == 'imu' and self.config.with_coefficients:
+                self._check_specific_force(record)
         except InvalidMessage as exc:
             self._reject(kind, exc)
             return []
@@ -245,6 +283,11 @@ class CoefficientSampler:
             self._count_strays()
         return self._accept(record)
 
+    @property
+    def kinds(self) -> frozenset[str]:
+        """The message kinds this sampler uses (others are only counted as ignored)."""
+        return frozenset(self._kinds)
+
     def last_stamp_ns(self, kind: str) -> Optional[int]:
         """The stamp (ns) of the latest message accepted on ``kind`` since the last reset."""
         return self._guard.last(kind)
@@ -252,7 +295,7 @@ class CoefficientSampler:
     def flush(self) -> list[Sample]:
         """End of data: emit the samples still held for a centred window, then start afresh."""
         with np.errstate(all='ignore'):
-            out = self._process(self._aligner.flush())
+            out = self._settle() + self._process(self._aligner.flush())
             held = self._differentiator.end_segment() if self._differentiator is not None else []
             out += self._samples(held)
         self._clear()
@@ -289,8 +332,6 @@ class CoefficientSampler:
             self._reject(record.kind, exc)
 
     def _check_specific_force(self, record: Record) -> None:
-        if record.kind != 'imu' or not self.config.with_coefficients:
-            return
         magnitude = float(np.linalg.norm(record.values[3:6]))
         if magnitude > self.config.max_specific_force:
             raise InvalidMessage('specific_force_limit', f'|linear_acceleration| '
@@ -298,9 +339,23 @@ class CoefficientSampler:
 
     def _accept(self, record: Record) -> list[Sample]:
         self._guard.accept(record.kind, record.stamp_ns)
-        self._counters[f'accepted_{record.kind}'] += 1
+        self._counters[_ACCEPTED[record.kind]] += 1
+        states = self._aligner.add(record)
+        if not states:
+            return []
+        if self._deferred is not None:
+            self._deferred += states
+            return []
         with np.errstate(all='ignore'):  # overflow from absurd values: caught as non-finite
-            return self._process(self._aligner.add(record))
+            return self._process(states)
+
+    def _settle(self) -> list[Sample]:
+        """Process the aligned states :meth:`add_many` has deferred (before any reset)."""
+        if not self._deferred:
+            return []
+        states, self._deferred = self._deferred, []
+        with np.errstate(all='ignore'):
+            return self._process(states)
 
     def _restart(self) -> list[Sample]:
         """The clock jumped: reset, then take the held records of the new timeline."""
@@ -308,11 +363,11 @@ class CoefficientSampler:
         old = self._guard.last('imu')
         new = next(r.stamp_ns for r in records if r.kind == 'imu')
         since = 'the start' if old is None else f'{old / NS_PER_S:.3f} s'
+        out = self._settle()
         self._drop('time_jump', f'imu stamps jumped from {since} to {new / NS_PER_S:.3f} s: '
                    'sampler reset')
         self._rejections[('imu', 'time_jump')] += 1
         self.reset()
-        out: list[Sample] = []
         for record in records:
             try:
                 self._guard.check(record.kind, record.stamp_ns)
@@ -324,8 +379,7 @@ class CoefficientSampler:
 
     def _process(self, states: list[AlignedState]) -> list[Sample]:
         ready: list[tuple[tuple[AlignedState, _AirData], Optional[np.ndarray]]] = []
-        for state in states:
-            air = self._air_data(state)
+        for state, air in zip(states, self._air_data(states)):
             reason = self._limit(air)
             if reason is not None:
                 self._drop(reason[0], f'sample at {state.stamp_ns / NS_PER_S:.6f} s: {reason[1]}')
@@ -339,13 +393,17 @@ class CoefficientSampler:
                 ready += self._differentiator.push(state.stamp_ns, signals, (state, air))
         return self._samples(ready)
 
-    def _air_data(self, state: AlignedState) -> _AirData:
-        odom = state.values['odom']
-        velocity = state.values.get('air_velocity', odom[1:4])
-        airspeed, alpha, beta = kinematics.air_data(velocity[None, :])
-        density = self.vehicle.density(odom[0])
-        qbar = kinematics.dynamic_pressure(density, airspeed)
-        return _AirData(float(airspeed[0]), float(alpha[0]), float(beta[0]), float(qbar[0]))
+    def _air_data(self, states: Sequence[AlignedState]) -> list[_AirData]:
+        """Air data of each state, computed over all of them at once."""
+        if not states:
+            return []
+        odom = np.array([s.values['odom'] for s in states])                      # (M, 4)
+        velocity = np.array([s.values['air_velocity'] if 'air_velocity' in s.values
+                             else s.values['odom'][1:4] for s in states])        # (M, 3)
+        airspeed, alpha, beta = kinematics.air_data(velocity)
+        qbar = kinematics.dynamic_pressure(self.vehicle.density(odom[:, 0]), airspeed)
+        return [_AirData(*a) for a in zip(airspeed.tolist(), alpha.tolist(), beta.tolist(),
+                                          qbar.tolist())]
 
     def _limit(self, air: _AirData) -> Optional[tuple[str, str]]:
         c = self.config
@@ -368,13 +426,13 @@ class CoefficientSampler:
             return []
         states = [state for (state, _), _ in ready]
         air = [a for (_, a), _ in ready]
-        imu = np.stack([s.values['imu'] for s in states])                   # (M, 6)
+        imu = np.array([s.values['imu'] for s in states])                   # (M, 6)
         rates, specific_force = imu[:, :3], imu[:, 3:]
         derivatives = (None if ready[0][1] is None                          # (M, 4) or None
-                       else np.stack([d for _, d in ready if d is not None]))
+                       else np.array([d for _, d in ready if d is not None]))
         airspeed = np.array([a.airspeed for a in air])
         alpha = np.array([a.alpha for a in air])
-        controls = np.stack([s.values['controls'] for s in states]) if self._controls else None
+        controls = np.array([s.values['controls'] for s in states]) if self._controls else None
         inputs = kinematics.model_inputs(
             self.input_names, self.vehicle, airspeed=airspeed, alpha=alpha,
             beta=np.array([a.beta for a in air]), rates=rates,
@@ -394,14 +452,17 @@ class CoefficientSampler:
             coefficients = kinematics.coefficients(
                 self.coefficient_names, self.vehicle, force=force, moment=moment, alpha=alpha,
                 dynamic_pressure=np.array([a.dynamic_pressure for a in air]))
+        finite = np.isfinite(inputs).all(axis=1)
+        if coefficients is not None:
+            finite &= np.isfinite(coefficients).all(axis=1)
         out = []
         for i, state in enumerate(states):
-            row = None if coefficients is None else coefficients[i]
-            if not (np.all(np.isfinite(inputs[i])) and (row is None or np.all(np.isfinite(row)))):
+            if not finite[i]:
                 self._drop('nan', f'sample at {state.stamp_ns / NS_PER_S:.6f} s: non-finite '
                            'input or coefficient')
                 continue
-            out.append(Sample(state.stamp_ns / NS_PER_S, inputs[i], row))
+            out.append(Sample(state.stamp_ns / NS_PER_S, inputs[i],
+                              None if coefficients is None else coefficients[i], state.stamp_ns))
         self._counters['samples'] += len(out)
         return out
 

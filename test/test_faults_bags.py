@@ -21,7 +21,7 @@ import pytest
 from ros_helpers import BIN, REPO, wait_for
 
 from aero_sysid import cli
-from aero_sysid.bagio import BagWriter, read_messages
+from aero_sysid.bagio import bag_topics, BagWriter, read_messages
 from aero_sysid.checkpoint import save_model
 from aero_sysid.errors import BagError
 from aero_sysid.sampling import sample_bag, SamplerConfig
@@ -200,8 +200,22 @@ def test_an_existing_output_is_never_clobbered(good, tmp_path, capsys):
     assert [p.suffix for p in out.iterdir() if p.name != 'metadata.yaml'] == ['.db3']
 
 
+def _long_flight(out: Path, copies: int) -> Path:
+    """The shipped baseline flight's state topics flown ``copies`` times, a minute apart."""
+    bag = REPO / 'bags' / 'baseline_noisy'
+    types = bag_topics(bag)
+    with BagWriter(out, 'mcap') as writer:
+        for k in range(copies):
+            for topic, t_ns, data in read_messages(bag, topics=KINDS, serialised=True):
+                data = bytearray(data)   # header.stamp.sec: the payload's first int32 (LE CDR)
+                sec = int.from_bytes(data[4:8], 'little') + 60 * k
+                data[4:8] = sec.to_bytes(4, 'little')
+                writer.write_serialised(topic, types[topic], t_ns + 60 * k * 10**9, bytes(data))
+    return out
+
+
 def test_a_replay_killed_midway_leaves_no_output_that_looks_complete(good, tmp_path):
-    bag = REPO / 'bags' / 'baseline_noisy'     # 50 s at 100 Hz: a few seconds of replay
+    bag = _long_flight(tmp_path / 'long', 8)    # 400 s at 100 Hz: a few seconds of replay
     out = tmp_path / 'out'
     staging = tmp_path / '.out.partial'
     args = [str(BIN / 'aero-sysid'), *_command('replay', bag, good, tmp_path)]
@@ -222,4 +236,4 @@ def test_a_replay_killed_midway_leaves_no_output_that_looks_complete(good, tmp_p
     result = subprocess.run(args, capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
     assert not staging.exists()
-    assert sum(1 for t, _, _ in read_messages(out) if t == 'estimate_status') > 4000
+    assert sum(1 for t, _, _ in read_messages(out) if t == 'estimate_status') > 8 * 5000

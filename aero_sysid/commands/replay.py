@@ -1,29 +1,38 @@
 """``aero-sysid replay BAG --vehicle FILE --model MODEL --out OUT_BAG``: the estimator, offline.
 
-Runs exactly the estimator node's code path over a recorded bag: the parameter file is read as
-the node called ``estimator`` would read it (``/**`` then its own section), the state messages go
-through the same :class:`~aero_sysid.sampling.CoefficientSampler` (inputs only) in log-time
-order, and each sample through the same :class:`~aero_sysid.estimation.Estimator`. Like the node,
-it does not flush the sampler at the end (a centred differentiator's last samples are never
-estimated live either). The output bag holds ``coefficients``, ``derivatives`` and
-``estimate_status`` per sample, with the log time = the state sample's stamp; it is written
-atomically, so a failure leaves no output.
+Runs the estimator node's code over a recorded bag: the parameter file is read as the node
+called ``estimator`` would read it (``/**`` then its own section), the state messages go through
+the same :class:`~aero_sysid.sampling.CoefficientSampler` (inputs only) in log-time order and
+each sample through the same :class:`~aero_sysid.estimation.Estimator`, so the output carries
+the numbers the live node would have published. For speed the messages are read from their CDR
+bytes and taken in chunks (:meth:`~aero_sysid.sampling.CoefficientSampler.add_many`, which gives
+the samples of adding them one by one) and the network is evaluated over each chunk's samples
+at once. Like the node, it does not flush the sampler at the end (a centred differentiator's
+last samples are never estimated live either). The output bag holds ``coefficients``,
+``derivatives`` and ``estimate_status`` per sample, with the log time = the state sample's
+stamp; it is written atomically, so a failure leaves no output.
 """
 
 import argparse
+import itertools
 from pathlib import Path
+from typing import Any
 
-from aero_sysid.arrays import encode, MessageTypes, rosbags_types
+from aero_sysid.arrays import ArraySerialiser, rosbags_types
 from aero_sysid.bagio import bag_topics, BagWriter, read_messages, STORAGES, TYPESTORE
+from aero_sysid.cdr import diagnostic_status
 from aero_sysid.checkpoint import load_model
 from aero_sysid.errors import BagError
 from aero_sysid.estimation import Estimate, Estimator
+from aero_sysid.model import AeroModel
 from aero_sysid.nodes.parameters import (parameter_file_values, SAMPLER_SPECS,
                                          sampler_config_from, VEHICLE_SPECS, vehicle_from)
-from aero_sysid.records import KINDS
 from aero_sysid.sampling import CoefficientSampler
 
 NODE_NAME = 'estimator'
+CHUNK = 4096                 # messages sampled and estimated at a time
+ARRAY_TYPE = 'std_msgs/msg/Float64MultiArray'
+STATUS_TYPE = 'diagnostic_msgs/msg/DiagnosticStatus'
 OUTPUT_TOPICS = ('coefficients', 'derivatives', 'estimate_status')
 
 
@@ -47,18 +56,23 @@ def run(args: argparse.Namespace) -> int:
     model = load_model(args.model, input_names=config.inputs, output_names=config.coefficients)
     estimator = Estimator(model, config.inputs)
     sampler = CoefficientSampler(vehicle, config)
-    kinds = {t: t.lstrip('/') for t in bag_topics(args.bag) if t.lstrip('/') in KINDS}
+    kinds = {t: t.lstrip('/') for t in bag_topics(args.bag) if t.lstrip('/') in sampler.kinds}
     required = {'imu', 'odom'} | ({'controls'} if config.control_names else set())
     missing = sorted(required - set(kinds.values()))
     if missing:
         raise BagError(f'{args.bag}: required topic(s) missing: {", ".join(missing)}')
-    types = rosbags_types(TYPESTORE)
+    output = _Output(model, estimator)
     written = invalid = 0
     with BagWriter(args.out, args.storage, overwrite=args.overwrite) as writer:
-        for topic, _, msg in read_messages(args.bag, topics=list(kinds)):
-            for sample in sampler.add(kinds[topic], msg):
-                estimate = estimator.estimate(sample)
-                _write(writer, estimate, types)
+        messages = read_messages(args.bag, topics=list(kinds), serialised=True)
+        while chunk := list(itertools.islice(messages, CHUNK)):
+            samples = sampler.add_many([(kinds[topic], data) for topic, _, data in chunk],
+                                       serialised=True)
+            if sampler.counters.get('malformed'):   # as deserialising would have failed
+                raise BagError(f'{args.bag}: bag is truncated or corrupt (a message cannot be '
+                               f'decoded: {sampler.last_detail["malformed"]})')
+            for estimate in estimator.estimate_many(samples):
+                output.write(writer, estimate)
                 written += 1
                 invalid += not estimate.valid
         if not written:
@@ -69,14 +83,26 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write(writer: BagWriter, estimate: Estimate, types: MessageTypes) -> None:
-    t_ns = int(round(estimate.stamp * 1e9))
-    if estimate.finite:   # as the node: a non-finite estimate gets only its status
-        writer.write('coefficients', t_ns, encode(estimate.coefficient_array(), types))
-        writer.write('derivatives', t_ns, encode(estimate.derivative_array(), types))
-    level, message, values = estimate.status()
-    status = TYPESTORE.types['diagnostic_msgs/msg/DiagnosticStatus']
-    key_value = TYPESTORE.types['diagnostic_msgs/msg/KeyValue']
-    writer.write('estimate_status', t_ns, status(
-        level=level, name='estimate', message=message, hardware_id=NODE_NAME,
-        values=[key_value(key=k, value=v) for k, v in values.items()]))
+class _Output:
+    """Writes one estimate as the node publishes it: the arrays serialised from a template."""
+
+    def __init__(self, model: AeroModel, estimator: Estimator) -> None:
+        types = rosbags_types(TYPESTORE)
+        rows, cols = model.output_names, model.input_names
+
+        def serialise(msg: Any) -> bytes:
+            return bytes(TYPESTORE.serialize_cdr(msg, ARRAY_TYPE))
+
+        self._coefficients = ArraySerialiser(rows, None, types, serialise)
+        self._derivatives = ArraySerialiser(rows, cols, types, serialise)
+
+    def write(self, writer: BagWriter, estimate: Estimate) -> None:
+        t_ns = estimate.stamp_ns
+        if estimate.finite:   # as the node: a non-finite estimate gets only its status
+            writer.write_serialised('coefficients', ARRAY_TYPE, t_ns,
+                                    self._coefficients(estimate.coefficients))
+            writer.write_serialised('derivatives', ARRAY_TYPE, t_ns,
+                                    self._derivatives(estimate.jacobian))
+        level, message, values = estimate.status()
+        writer.write_serialised('estimate_status', STATUS_TYPE, t_ns, diagnostic_status(
+            level, 'estimate', message, NODE_NAME, values))
