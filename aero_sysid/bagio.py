@@ -9,7 +9,7 @@ from contextlib import contextmanager
 import os
 from pathlib import Path
 import shutil
-from typing import Any, Collection, Iterator, Optional
+from typing import Any, Callable, Collection, Iterator, Mapping, Optional
 
 from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.rosbag2 import (CompressionFormat, CompressionMode, Reader, ReaderError,
@@ -61,15 +61,21 @@ def bag_topics(path: 'str | Path') -> dict[str, str]:
         return {c.topic: c.msgtype for c in reader.connections}
 
 
-def read_messages(path: 'str | Path', topics: Optional[Collection[str]] = None,
+TopicChoice = Callable[[Mapping[str, str]], Collection[str]]
+
+
+def read_messages(path: 'str | Path',
+                  topics: 'Optional[Collection[str] | TopicChoice]' = None,
                   require: Collection[str] = (), *,
                   serialised: bool = False) -> Iterator[tuple[str, int, Any]]:
     """Yield ``(topic, log_time_ns, message)`` in log-time order, deserialised.
 
-    ``topics`` limits what is read (None: everything); each topic in ``require`` must be present
-    or BagError is raised before anything is yielded. A message that cannot be deserialised, or a
-    storage that ends early (a truncated file), raises BagError naming the bag. ``serialised``:
-    yield each message's CDR bytes as stored instead (the caller decodes them).
+    ``topics`` limits what is read (None: everything), or chooses it: called with the bag's
+    topic → message type map before anything is read (it may raise BagError). Each topic in
+    ``require`` must be present or BagError is raised before anything is yielded. A message that
+    cannot be deserialised, or a storage that ends early (a truncated file), raises BagError
+    naming the bag. ``serialised``: yield each message's CDR bytes as stored instead (the caller
+    decodes them).
     """
     p = Path(path)
     with open_bag(p, serialised=serialised) as reader:
@@ -77,6 +83,8 @@ def read_messages(path: 'str | Path', topics: Optional[Collection[str]] = None,
         missing = sorted(set(require) - present)
         if missing:
             raise BagError(f'{p}: required topic(s) missing: {", ".join(missing)}')
+        if callable(topics):
+            topics = topics({c.topic: c.msgtype for c in reader.connections})
         conns = [c for c in reader.connections if topics is None or c.topic in topics]
         if not conns:
             return

@@ -16,7 +16,9 @@ The other way, :func:`diagnostic_status` writes the little-endian bytes of a
 """
 
 import struct
-from typing import Mapping, Union
+from typing import Mapping, Sequence, Union
+
+import numpy as np
 
 # Numeric fields read per message type, in order (names as in the message definition).
 FIELDS = {
@@ -32,6 +34,7 @@ FIELDS = {
                                         'wrench.torque.x', 'wrench.torque.y', 'wrench.torque.z'),
 }
 JOINT_STATE = 'sensor_msgs/msg/JointState'
+ODOMETRY = 'nav_msgs/msg/Odometry'
 
 # After the header (and Odometry's child_frame_id): the float64 block and the indices of FIELDS
 # in it. Imu: orientation 4, covariance 9, angular_velocity 3, covariance 9, linear_acceleration
@@ -39,7 +42,7 @@ JOINT_STATE = 'sensor_msgs/msg/JointState'
 # covariance 36.
 _BODIES = {
     'sensor_msgs/msg/Imu': (37, (13, 14, 15, 25, 26, 27)),
-    'nav_msgs/msg/Odometry': (85, (3, 4, 5, 6, 2, 43, 44, 45)),
+    ODOMETRY: (85, (3, 4, 5, 6, 2, 43, 44, 45)),
     'geometry_msgs/msg/Vector3Stamped': (3, (0, 1, 2)),
     'geometry_msgs/msg/WrenchStamped': (6, (0, 1, 2, 3, 4, 5)),
 }
@@ -97,6 +100,12 @@ class _Cursor:
         layout = _BLOCKS[msgtype, self.order]
         return layout.unpack_from(self.data, self._take(8, layout.size // 8))
 
+    def skip_string(self) -> None:
+        size = self.u32()
+        if size == 0:
+            raise ValueError('string without its terminating NUL')
+        self._take(1, size)
+
     def stamp(self) -> tuple[int, int]:
         """``std_msgs/Header``: the stamp (sec, nanosec); the frame_id is skipped."""
         sec, nanosec, size = _STAMP[self.order].unpack_from(self.data, self._take(4, 3))
@@ -123,10 +132,56 @@ def read_fields(msgtype: str, data: bytes) -> Fields:
     body = _BODIES.get(msgtype)
     if body is None:
         raise ValueError(f'not a state message type: {msgtype}')
-    if msgtype == 'nav_msgs/msg/Odometry':
-        cursor.string()                # child_frame_id
+    if msgtype == ODOMETRY:
+        cursor.skip_string()           # child_frame_id
     block = cursor.block(msgtype)
     return sec, nanosec, tuple(block[i] for i in body[1])
+
+
+def read_many(msgtype: str, data: Sequence[bytes]
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`read_fields` of many messages of one fixed-layout type at once (not JointState).
+
+    Returns ``ok`` (N,) bool, ``sec`` (N,), ``nanosec`` (N,) int64 and ``numbers`` (N, fields)
+    float64. Only little-endian buffers whose strings and float64 block sit where
+    :func:`read_fields` would find them are read here (``ok``); the other rows are undefined and
+    must be read one by one with :func:`read_fields`, which also says what is wrong with them.
+    """
+    count, index = _BODIES[msgtype]
+    n = len(data)
+    ok = np.zeros(n, dtype=bool)
+    sec, nanosec = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
+    numbers = np.zeros((n, len(index)))
+    rows_by_size: dict[int, list[int]] = {}
+    for i, d in enumerate(data):
+        rows_by_size.setdefault(len(d), []).append(i)
+    for size, rows in rows_by_size.items():
+        start = size - 8 * count                # raw offset of the block: it ends the message
+        if start < _HEADER_BYTES + 16:
+            continue
+        buf = np.frombuffer(b''.join(data[i] for i in rows), dtype=np.uint8).reshape(-1, size)
+        end = _HEADER_BYTES + 12 + _u32_at(buf, np.full(len(rows), _HEADER_BYTES + 8))
+        good = (buf[:, 0] == 0) & (buf[:, 1] == 1) & (end > _HEADER_BYTES + 12)
+        if msgtype == ODOMETRY:                 # child_frame_id: aligned length, then text
+            at = end + (-(end - _HEADER_BYTES) % 4)
+            good &= at + 4 <= start
+            end = at + 4 + _u32_at(buf, np.minimum(at, size - 4))
+            good &= end > at + 4
+        good &= end + (-(end - _HEADER_BYTES) % 8) == start
+        header = np.ascontiguousarray(buf[:, 4:12]).view('<i4')
+        block = np.ascontiguousarray(buf[:, start:]).view('<f8')
+        ok[rows] = good
+        sec[rows] = header[:, 0]
+        nanosec[rows] = header[:, 1].view('<u4')
+        numbers[rows] = block[:, list(index)]
+    return ok, sec, nanosec, numbers
+
+
+def _u32_at(buf: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """The little-endian uint32 at raw byte ``offsets[i]`` of each row ``buf[i]``, as int64."""
+    at = offsets.astype(np.int64)[:, None] + np.arange(4)
+    raw = np.take_along_axis(buf, np.minimum(at, buf.shape[1] - 1), axis=1)
+    return np.ascontiguousarray(raw).view('<u4')[:, 0].astype(np.int64)
 
 
 def diagnostic_status(level: int, name: str, message: str, hardware_id: str,

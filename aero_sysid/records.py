@@ -95,6 +95,41 @@ def parse_serialised(kind: str, data: bytes, control_names: Sequence[str] = ()) 
         raise InvalidMessage('malformed', f'{type(exc).__name__}: {exc}') from None
 
 
+def parse_serialised_many(kind: str, data: Sequence[bytes], control_names: Sequence[str] = ()
+                          ) -> list['Record | InvalidMessage']:
+    """:func:`parse_serialised` of each buffer; a rejected one is returned as its InvalidMessage.
+
+    The fixed-layout kinds are decoded and checked all at once (:func:`aero_sysid.cdr.read_many`);
+    any message that is not plainly good there (a fault, a quaternion near the zero-norm limit,
+    an unusual layout) goes through :func:`parse_serialised` itself, so every record and every
+    rejection is the one parsing the messages one by one gives.
+    """
+    _check_kind(kind)
+    if kind == 'controls' or not data:
+        return [_parse_or_reason(kind, d, control_names) for d in data]
+    ok, sec, nanosec, numbers = cdr.read_many(MESSAGE_TYPES[kind], data)
+    ok &= (sec >= 0) & (nanosec < NS_PER_S) & ((sec > 0) | (nanosec > 0))
+    ok &= np.isfinite(numbers).all(axis=1)
+    if kind == 'odom':
+        norm = np.sqrt(np.einsum('ij,ij->i', numbers[:, :4], numbers[:, :4]))
+        ok &= norm > 2.0 * frames.MIN_QUATERNION_NORM    # at the limit: decided one by one
+        values = numbers[:, 4:] * _ODOM_SIGNS
+    else:
+        values = numbers * _SIGNS[kind]
+    stamps = (sec * NS_PER_S + nanosec).tolist()
+    return [Record(kind, stamps[i], values[i]) if good
+            else _parse_or_reason(kind, data[i], control_names)
+            for i, good in enumerate(ok.tolist())]
+
+
+def _parse_or_reason(kind: str, data: bytes,
+                     control_names: Sequence[str]) -> 'Record | InvalidMessage':
+    try:
+        return parse_serialised(kind, data, control_names)
+    except InvalidMessage as exc:
+        return exc
+
+
 def _check_kind(kind: str) -> None:
     if kind not in MESSAGE_TYPES:
         raise ValueError(f'unknown message kind {kind!r} (expected one of {", ".join(KINDS)})')

@@ -24,8 +24,8 @@ from aero_sysid.atmosphere import GRAVITY
 from aero_sysid.bagio import bag_topics, read_messages
 from aero_sysid.differentiation import MODES, StreamingDifferentiator
 from aero_sysid.errors import BagError, ConfigError, InvalidMessage
-from aero_sysid.records import (JumpDetector, KINDS, NS_PER_S, parse, parse_serialised, Record,
-                                StampGuard)
+from aero_sysid.records import (JumpDetector, KINDS, NS_PER_S, parse, parse_serialised,
+                                parse_serialised_many, Record, StampGuard)
 from aero_sysid.samples import (ALL_COEFFICIENTS, CONTROL_INPUTS, DEFAULT_COEFFICIENTS,
                                 DEFAULT_INPUTS, KINEMATIC_INPUTS, SampleSet)
 from aero_sysid.vehicle import Vehicle
@@ -246,25 +246,43 @@ class CoefficientSampler:
         :meth:`add_serialised`) once per message; the numerical work is done once over all the
         aligned states instead of once per message, which is what makes offline replay fast.
         """
-        read = parse_serialised if serialised else parse
+        messages = list(messages)
+        parsed = self._parse_many(messages) if serialised else [None] * len(messages)
         out: list[Sample] = []
         self._deferred = []
         try:
-            for kind, msg in messages:
-                out += self._take(kind, msg, read)
+            for (kind, msg), record in zip(messages, parsed):
+                out += self._take(kind, msg, parse, record)
             out += self._settle()
         finally:
             self._deferred = None
         return out
 
-    def _take(self, kind: str, msg: Any, read: Callable[..., Record]) -> list[Sample]:
+    def _parse_many(self, messages: Sequence[tuple[str, bytes]]
+                    ) -> list[Optional['Record | InvalidMessage']]:
+        """Each used message's record (or rejection), parsed kind by kind in bulk."""
+        rows: dict[str, list[int]] = {}
+        for i, (kind, _) in enumerate(messages):
+            if kind in self._kinds:
+                rows.setdefault(kind, []).append(i)
+        out: list[Optional['Record | InvalidMessage']] = [None] * len(messages)
+        for kind, index in rows.items():
+            for i, record in zip(index, parse_serialised_many(
+                    kind, [messages[i][1] for i in index], self._controls)):
+                out[i] = record
+        return out
+
+    def _take(self, kind: str, msg: Any, read: Callable[..., Record],
+              parsed: 'Record | InvalidMessage | None' = None) -> list[Sample]:
         if kind not in KINDS:
             raise ValueError(f'unknown message kind {kind!r} (expected one of {", ".join(KINDS)})')
         if kind not in self._kinds:
             self._counters[f'ignored_{kind}'] += 1
             return []
         try:
-            record = read(kind, msg, self._controls)
+            if isinstance(parsed, InvalidMessage):
+                raise parsed
+            record = read(kind, msg, self._controls) if parsed is None else parsed
             if kind == 'imu' and self.config.with_coefficients:
                 self._check_specific_force(record)
         except InvalidMessage as exc:

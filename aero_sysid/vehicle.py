@@ -20,6 +20,8 @@ import yaml
 from aero_sysid.atmosphere import isa_density
 from aero_sysid.errors import ConfigError
 
+SAFE_LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)   # libyaml's, when PyYAML has it
+
 
 @dataclass(frozen=True)
 class Vehicle:
@@ -102,7 +104,7 @@ def read_parameter_document(path: 'str | Path') -> Any:
     """The parsed YAML of a parameter file; ConfigError naming the file if it cannot be read."""
     p = Path(path)
     try:
-        return yaml.safe_load(p.read_text())
+        return yaml.load(p.read_text(), Loader=SAFE_LOADER)
     except FileNotFoundError:
         raise ConfigError(f'{p}: parameter file not found') from None
     except (OSError, yaml.YAMLError) as exc:

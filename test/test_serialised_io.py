@@ -22,7 +22,8 @@ from aero_sysid.errors import InvalidMessage
 from aero_sysid.estimation import Estimator
 from aero_sysid.nodes.parameters import (parameter_file_values, SAMPLER_SPECS,
                                          sampler_config_from, VEHICLE_SPECS, vehicle_from)
-from aero_sysid.records import KINDS as KINDS_ALL, MESSAGE_TYPES, parse, parse_serialised
+from aero_sysid.records import (KINDS as KINDS_ALL, MESSAGE_TYPES, parse, parse_serialised,
+                                parse_serialised_many)
 from aero_sysid.sampling import CoefficientSampler, sample_bag, SamplerConfig
 from aero_sysid.vehicle import load_vehicle
 
@@ -247,3 +248,83 @@ def test_replay_publishes_what_the_per_message_path_computes(tmp_path: Path):
         np.testing.assert_allclose(decode(d).values, e.jacobian, rtol=1e-12, atol=1e-12)
         invalid += not e.valid
     assert 0 < invalid < len(expected) // 2
+
+
+def _faulty_buffers(kind: str, rng: np.random.Generator) -> list[bytes]:
+    """Good, bad and odd serialised messages of ``kind``, shuffled."""
+    out = []
+    for k in range(300):
+        msg = _message(kind, rng)
+        fault = k % 10
+        if fault == 1:
+            msg.header.stamp.sec, msg.header.stamp.nanosec = 0, 0
+        elif fault == 2:
+            msg.header.stamp.nanosec = 1_500_000_000
+        elif fault == 3:
+            msg.header.stamp.sec = -4
+        elif fault == 4:
+            bad = [np.nan, np.inf, -np.inf][k % 3]
+            if kind == 'controls':
+                msg.position = np.full(len(msg.name), bad)
+            else:
+                target = {'imu': lambda: msg.angular_velocity,
+                          'odom': lambda: msg.pose.pose.position,
+                          'air_velocity': lambda: msg.vector,
+                          'thrust': lambda: msg.wrench.torque}[kind]()
+                target.z = bad
+        elif fault == 5 and kind == 'odom':
+            q = msg.pose.pose.orientation
+            q.x = q.y = q.z = 0.0
+            q.w = [0.0, 1e-6, 1.5e-6, 2.5e-6][k // 10 % 4]   # at and near the zero-norm limit
+        data = bytes(TYPESTORE.serialize_cdr(msg, msg.__msgtype__, little_endian=fault != 6))
+        if fault == 7:
+            data = data[:int(rng.integers(0, len(data)))]             # truncated
+        elif fault == 8:
+            data = data + bytes(int(rng.integers(1, 9)))               # trailing bytes
+        elif fault == 9:
+            flip = int(rng.integers(4, len(data)))                     # one corrupt byte
+            data = data[:flip] + bytes([data[flip] ^ 0xFF]) + data[flip + 1:]
+        out.append(data)
+    rng.shuffle(out)
+    return out
+
+
+@pytest.mark.parametrize('kind', FLIGHT_KINDS + ('air_velocity',))
+def test_bulk_parsing_gives_the_records_and_rejections_of_parsing_one_by_one(kind):
+    rng = np.random.default_rng(17 + len(kind))
+    names = ('elevator', 'throttle')
+    data = _faulty_buffers(kind, rng)
+    bulk = parse_serialised_many(kind, data, names)
+    reasons = set()
+    for d, got in zip(data, bulk):
+        try:
+            expected = parse_serialised(kind, d, names)
+        except InvalidMessage as exc:
+            assert isinstance(got, InvalidMessage) and \
+                (got.reason, got.detail) == (exc.reason, exc.detail)
+            reasons.add(exc.reason)
+            continue
+        assert got.stamp_ns == expected.stamp_ns and np.array_equal(got.values, expected.values)
+    assert {'malformed', 'bad_stamp', 'zero_stamp'} <= reasons
+    if kind == 'odom':
+        assert {'nan', 'zero_quaternion'} <= reasons
+
+
+def test_add_many_from_bytes_reproduces_faults_in_a_flight():
+    """The shipped flight with faulty buffers mixed in: batch and one-by-one agree."""
+    rng = np.random.default_rng(23)
+    messages = []
+    bag = REPO / 'bags' / 'stall_noisy'
+    for kind, _, data in read_messages(bag, topics=KINDS_ALL, serialised=True):
+        messages.append((kind, bytes(data)))
+        if rng.uniform() < 0.2:
+            messages.append((kind, _faulty_buffers(kind, rng)[0]))
+    config = SamplerConfig(differentiator='centred')
+    vehicle = load_vehicle(PARAMS)
+    single, batch = CoefficientSampler(vehicle, config), CoefficientSampler(vehicle, config)
+    got = []
+    for start in range(0, len(messages), 777):
+        got += batch.add_many(messages[start:start + 777], serialised=True)
+    _same_samples(got, _one_by_one(single, messages, serialised=True))
+    assert dict(batch.counters) == dict(single.counters)
+    assert batch.counters['malformed'] > 10 and batch.counters['samples'] > 1000

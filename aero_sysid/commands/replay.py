@@ -16,10 +16,10 @@ stamp; it is written atomically, so a failure leaves no output.
 import argparse
 import itertools
 from pathlib import Path
-from typing import Any
+from typing import Any, Collection, Mapping
 
 from aero_sysid.arrays import ArraySerialiser, rosbags_types
-from aero_sysid.bagio import bag_topics, BagWriter, read_messages, STORAGES, TYPESTORE
+from aero_sysid.bagio import BagWriter, read_messages, STORAGES, TYPESTORE
 from aero_sysid.cdr import diagnostic_status
 from aero_sysid.checkpoint import load_model
 from aero_sysid.errors import BagError
@@ -56,16 +56,23 @@ def run(args: argparse.Namespace) -> int:
     model = load_model(args.model, input_names=config.inputs, output_names=config.coefficients)
     estimator = Estimator(model, config.inputs)
     sampler = CoefficientSampler(vehicle, config)
-    kinds = {t: t.lstrip('/') for t in bag_topics(args.bag) if t.lstrip('/') in sampler.kinds}
-    required = {'imu', 'odom'} | ({'controls'} if config.control_names else set())
-    missing = sorted(required - set(kinds.values()))
-    if missing:
-        raise BagError(f'{args.bag}: required topic(s) missing: {", ".join(missing)}')
+    kinds: dict[str, str] = {}   # topic -> kind
+
+    def choose(present: Mapping[str, str]) -> Collection[str]:
+        kinds.update((t, t.lstrip('/')) for t in present if t.lstrip('/') in sampler.kinds)
+        required = {'imu', 'odom'} | ({'controls'} if config.control_names else set())
+        missing = sorted(required - set(kinds.values()))
+        if missing:
+            raise BagError(f'{args.bag}: required topic(s) missing: {", ".join(missing)}')
+        return list(kinds)
+
+    messages = read_messages(args.bag, topics=choose, serialised=True)
+    first = list(itertools.islice(messages, CHUNK))   # the bag is open and checked
     output = _Output(model, estimator)
     written = invalid = 0
     with BagWriter(args.out, args.storage, overwrite=args.overwrite) as writer:
-        messages = read_messages(args.bag, topics=list(kinds), serialised=True)
-        while chunk := list(itertools.islice(messages, CHUNK)):
+        chunk = first
+        while chunk:
             samples = sampler.add_many([(kinds[topic], data) for topic, _, data in chunk],
                                        serialised=True)
             if sampler.counters.get('malformed'):   # as deserialising would have failed
@@ -75,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
                 output.write(writer, estimate)
                 written += 1
                 invalid += not estimate.valid
+            chunk = list(itertools.islice(messages, CHUNK))
         if not written:
             raise BagError(f'{args.bag}: no state sample to estimate '
                            f'(sampler counters: {dict(sampler.counters)})')
