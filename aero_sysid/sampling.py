@@ -10,10 +10,11 @@ The pipeline: :mod:`~aero_sysid.records` (validation, FLU → FRD) → :mod:`~ae
 
 from collections import Counter
 from dataclasses import dataclass, replace
+import itertools
 import math
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Callable, Iterable, Mapping, Optional, Sequence
+from typing import Any, Callable, Iterable, Iterator, Mapping, Optional, Sequence
 
 import numpy as np
 
@@ -31,6 +32,7 @@ from aero_sysid.samples import (ALL_COEFFICIENTS, CONTROL_INPUTS, DEFAULT_COEFFI
 from aero_sysid.vehicle import Vehicle
 
 DEFAULT_TOPICS = {kind: kind for kind in KINDS}
+CHUNK = 4096   # messages a bag is sampled by at a time (add_many)
 _ACCEPTED = {kind: f'accepted_{kind}' for kind in KINDS}   # counter keys
 TRUTH_TOPICS = ('truth/coefficients', 'truth/derivatives', 'truth/inputs')
 
@@ -485,10 +487,30 @@ class CoefficientSampler:
         return out
 
 
+def bag_samples(path: 'str | Path', sampler: CoefficientSampler,
+                messages: Iterator[tuple[str, int, bytes]],
+                kind_of: Mapping[str, str]) -> Iterator[list[Sample]]:
+    """The samples of a bag's serialised ``messages`` (topic, log time, CDR), chunk by chunk.
+
+    ``kind_of`` maps each topic to its kind. A message that cannot be decoded at all means the
+    bag is damaged, as it would be if deserialising it failed: BagError naming ``path``.
+    """
+    while chunk := list(itertools.islice(messages, CHUNK)):
+        samples = sampler.add_many([(kind_of[t], data) for t, _, data in chunk],
+                                   serialised=True)
+        if sampler.counters.get('malformed'):
+            raise BagError(f'{path}: bag is truncated or corrupt (a message cannot be '
+                           f'decoded: {sampler.last_detail["malformed"]})')
+        yield samples
+
+
 def sample_bag(path: 'str | Path', vehicle: Vehicle, config: SamplerConfig = SamplerConfig(),
                topics: Optional[Mapping[str, str]] = None, *,
                counters: Optional[dict[str, int]] = None) -> SampleSet:
     """Sample a recorded bag offline: every message through a :class:`CoefficientSampler`.
+
+    The messages are read as their CDR bytes and sampled in chunks
+    (:meth:`CoefficientSampler.add_many`: the samples of adding them one by one).
 
     ``topics`` maps a kind ('imu', 'odom', 'controls', 'air_velocity', 'thrust') to its topic
     name in the bag (default: the kind). The imu and odom topics, and controls when the inputs
@@ -518,9 +540,10 @@ def sample_bag(path: 'str | Path', vehicle: Vehicle, config: SamplerConfig = Sam
     kind_of = {names[k]: k for k in KINDS}
     sampler = CoefficientSampler(vehicle, config)
     samples: list[Sample] = []
-    for topic, _, msg in read_messages(path, topics=list(kind_of),
-                                       require=[names[k] for k in require]):
-        samples += sampler.add(kind_of[topic], msg)
+    messages = read_messages(path, topics=list(kind_of), require=[names[k] for k in require],
+                             serialised=True)
+    for chunk in bag_samples(path, sampler, messages, kind_of):
+        samples += chunk
     samples += sampler.flush()
     if counters is not None:
         counters.update(sampler.counters)

@@ -27,10 +27,9 @@ from aero_sysid.estimation import Estimate, Estimator
 from aero_sysid.model import AeroModel
 from aero_sysid.nodes.parameters import (parameter_file_values, SAMPLER_SPECS,
                                          sampler_config_from, VEHICLE_SPECS, vehicle_from)
-from aero_sysid.sampling import CoefficientSampler
+from aero_sysid.sampling import bag_samples, CoefficientSampler
 
 NODE_NAME = 'estimator'
-CHUNK = 4096                 # messages sampled and estimated at a time
 ARRAY_TYPE = 'std_msgs/msg/Float64MultiArray'
 STATUS_TYPE = 'diagnostic_msgs/msg/DiagnosticStatus'
 OUTPUT_TOPICS = ('coefficients', 'derivatives', 'estimate_status')
@@ -67,22 +66,16 @@ def run(args: argparse.Namespace) -> int:
         return list(kinds)
 
     messages = read_messages(args.bag, topics=choose, serialised=True)
-    first = list(itertools.islice(messages, CHUNK))   # the bag is open and checked
+    chunks = bag_samples(args.bag, sampler, messages, kinds)
+    first = next(chunks, [])        # the bag is open and its topics checked before writing
     output = _Output(model, estimator)
     written = invalid = 0
     with BagWriter(args.out, args.storage, overwrite=args.overwrite) as writer:
-        chunk = first
-        while chunk:
-            samples = sampler.add_many([(kinds[topic], data) for topic, _, data in chunk],
-                                       serialised=True)
-            if sampler.counters.get('malformed'):   # as deserialising would have failed
-                raise BagError(f'{args.bag}: bag is truncated or corrupt (a message cannot be '
-                               f'decoded: {sampler.last_detail["malformed"]})')
+        for samples in itertools.chain([first], chunks):
             for estimate in estimator.estimate_many(samples):
                 output.write(writer, estimate)
                 written += 1
                 invalid += not estimate.valid
-            chunk = list(itertools.islice(messages, CHUNK))
         if not written:
             raise BagError(f'{args.bag}: no state sample to estimate '
                            f'(sampler counters: {dict(sampler.counters)})')
