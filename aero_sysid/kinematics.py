@@ -50,27 +50,31 @@ def model_inputs(names: Sequence[str], vehicle: Vehicle, *, airspeed: np.ndarray
     → (N,) positions for every other name. Rates are non-dimensionalised with the half chord
     (q, α̇) or half span (p, r) over V.
     """
-    half_chord = vehicle.chord / (2.0 * np.asarray(airspeed, dtype=float))
-    half_span = vehicle.span / (2.0 * np.asarray(airspeed, dtype=float))
+    airspeed = np.asarray(airspeed, dtype=float)
     rates = np.asarray(rates, dtype=float)
-    columns = {
-        'alpha': lambda: alpha,
-        'beta': lambda: beta,
-        'airspeed': lambda: airspeed,
-        'p_hat': lambda: rates[..., 0] * half_span,
-        'q_hat': lambda: rates[..., 1] * half_chord,
-        'r_hat': lambda: rates[..., 2] * half_span,
-        'alpha_dot_hat': lambda: _required(alpha_dot, 'alpha_dot') * half_chord,
-    }
-    out = []
-    for name in names:
-        if name in columns:
-            out.append(columns[name]())
+    half_chord = vehicle.chord / (2.0 * airspeed)
+    half_span = vehicle.span / (2.0 * airspeed)
+    out = np.empty(airspeed.shape + (len(names),))
+    for i, name in enumerate(names):
+        if name == 'alpha':
+            out[..., i] = alpha
+        elif name == 'beta':
+            out[..., i] = beta
+        elif name == 'airspeed':
+            out[..., i] = airspeed
+        elif name == 'p_hat':
+            out[..., i] = rates[..., 0] * half_span
+        elif name == 'q_hat':
+            out[..., i] = rates[..., 1] * half_chord
+        elif name == 'r_hat':
+            out[..., i] = rates[..., 2] * half_span
+        elif name == 'alpha_dot_hat':
+            out[..., i] = _required(alpha_dot, 'alpha_dot') * half_chord
         elif controls is not None and name in controls:
-            out.append(controls[name])
+            out[..., i] = controls[name]
         else:
             raise KeyError(f'no value for model input {name!r}')
-    return np.stack([np.asarray(c, dtype=float) for c in out], axis=-1)
+    return out
 
 
 def rigid_body_moment(vehicle: Vehicle, rates: np.ndarray,
