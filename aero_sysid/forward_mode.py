@@ -6,7 +6,9 @@ input ("hyperdimensional processing neurons"). A layer maps the pair (value h, t
     z = W h + b,    h' = σ(z),    T' = diag(σ'(z)) W T,
 
 so after the last layer the tangent is the Jacobian J = W_L·diag(σ'(z_{L-1}))·…·W_1, plus the
-constant matrix of the linear path. Values and derivatives come out of the same pass.
+constant matrix of the linear path. Values and derivatives come out of the same pass. For
+batches the same product is taken from the output end instead (n_out < n_in directions through
+the hidden layers), after a values pass that keeps every σ'(z).
 
 The weights held here are in physical units: the input and output standardisation is folded into
 the first and last layers, so ``evaluate`` takes inputs in their own units (rad, m/s, ...) and
@@ -20,7 +22,7 @@ not the arithmetic, sets the single-sample time.
 """
 
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Callable, Optional, Sequence
 
 import numpy as np
 
@@ -120,6 +122,30 @@ def merge_members(members: Sequence[DenseLayers]) -> DenseLayers:
         activation=members[0].activation)
 
 
+# OpenBLAS (numpy's BLAS) splits one matrix product over threads once m·n·k exceeds 4·65536;
+# on this project's busy 2-core machines a split product of this size runs several times
+# slower than on one thread, so batched chunks are sized to keep every product below it.
+BLAS_SPLIT_SIZE = 4 * 65536
+MAX_CHUNK = 256
+
+
+def default_chunk(layers: DenseLayers) -> int:
+    """The largest chunk up to :data:`MAX_CHUNK` whose batched products stay under the split.
+
+    Each product of the batched pass multiplies an (m, k) weight block by (k, chunk) columns:
+    the first layer (h1, n_in + 1), the hidden layers (h_l+1, h_l + 1), the adjoint steps
+    (h_l, h_l+1) and the last one (n_in, K·h1).
+    """
+    k = layers.members
+    widths = [layers.first_weight.shape[0] // k] + [w.shape[1] for w in layers.hidden_weights]
+    blocks = [widths[0] * (layers.n_inputs + 1), layers.n_inputs * k * widths[0],
+              layers.n_outputs * k * (widths[-1] + 1)]
+    blocks += [b * (a + 1) for a, b in zip(widths, widths[1:])]
+    if len(widths) == 1:
+        blocks.append(layers.n_outputs * layers.n_inputs * k * widths[0])
+    return max(1, min(MAX_CHUNK, BLAS_SPLIT_SIZE // max(blocks)))
+
+
 def _cast(layers: DenseLayers, dtype: np.dtype) -> DenseLayers:
     def c(a: np.ndarray) -> np.ndarray:
         return np.ascontiguousarray(a, dtype=dtype)
@@ -131,27 +157,32 @@ def _cast(layers: DenseLayers, dtype: np.dtype) -> DenseLayers:
 
 
 class ForwardModeNetwork:
-    """Values and input Jacobians of a (merged) network in one forward pass, numpy only.
+    """Values and input Jacobians of a (merged) network, numpy only.
 
     ``evaluate(x)``: x (N, n_in) -> y (N, n_out), J (N, n_out, n_in), batched over chunks of
-    ``chunk`` samples so the working set stays in cache (and under the allocator's mmap
-    threshold); ``evaluate_one(x)``: the single-sample fast path, x (n_in,) -> y (n_out,),
-    J (n_out, n_in); ``predict(x)``: values only. ``dtype`` float64 (default, exact to rounding)
-    or float32 for bulk evaluation at about twice the batched throughput.
+    ``chunk`` samples so the working set stays in cache; ``evaluate_one(x)``: the single-sample
+    fast path, x (n_in,) -> y (n_out,), J (n_out, n_in); ``predict(x)``: values only.
+    ``dtype``: float64 (default, exact to rounding) or float32, for bulk evaluation at over
+    twice the batched throughput: its values and Jacobian entries agree with float64 to about
+    1e-6 of each entry's largest magnitude over a flight (the tests hold it to 1e-5), three
+    orders of magnitude below the identification error itself.
 
-    The first layer's tangent diag(σ'(z_1))·W_1 is never formed: it is folded into the next
-    layer's weights once, C_i = W_2[:, i] ⊗ W_1[i, :], so the next pre-activation tangent is one
-    product C·σ'(z_1) (same arithmetic, one array pass fewer). Both paths keep units on rows and
-    samples (batched path) or input directions (single sample) on columns: every later layer's
-    tangent update is then one matrix product per member over all directions of all the
-    chunk's samples. Chunks of 128 samples measured fastest: from about 200 the products grow
-    large enough for OpenBLAS to split them over threads, which is much slower on a busy machine.
+    The single-sample path is forward mode (the paper's HPNs): the first layer's tangent
+    diag(σ'(z_1))·W_1 is folded into the next layer's weights once, C_i = W_2[:, i] ⊗ W_1[i, :],
+    so the next pre-activation tangent is one product C·σ'(z_1), and every later layer's
+    tangent update one matrix product per member over the n_in directions. The batched path
+    computes the same Jacobian product from the output end (see ``_evaluate_chunk``), which
+    costs n_out instead of n_in directions per hidden-to-hidden layer. ``chunk`` (default: the
+    largest up to 256 that keeps every matrix product under :data:`BLAS_SPLIT_SIZE`) sets the
+    samples per pass.
     """
 
-    def __init__(self, layers: DenseLayers, *, chunk: int = 128,
+    def __init__(self, layers: DenseLayers, *, chunk: Optional[int] = None,
                  dtype: type = np.float64) -> None:
         if layers.activation not in ACTIVATIONS:
             raise ValueError(f'unknown activation {layers.activation!r}')
+        if chunk is None:
+            chunk = default_chunk(layers)
         if chunk < 1:
             raise ValueError('chunk must be >= 1')
         self.dtype = np.dtype(dtype)
@@ -199,6 +230,17 @@ class ForwardModeNetwork:
         wo_a = np.zeros((n_out, k, h_last + 1), dtype=self.dtype)
         wo_a[:, :, :-1] = layers.output_weight.reshape(n_out, k, h_last)
         self._wo_a = wo_a.reshape(n_out, -1)                             # (n_out, K·(h_L + 1))
+        # The batched Jacobian is accumulated from the outputs back (see ``_evaluate_chunk``):
+        # adjoints (n_out, K, h_l, c); the output layer folded into the last hidden layer,
+        # e[o, m, i, j] = W_out[o, (m, j)] · W_L[m, j, i]; the earlier hidden layers transposed;
+        # the first layer's weights with all members' units side by side, (n_in, K·h1).
+        if layers.hidden_weights:
+            self._e = np.einsum('omj,mji->omij',
+                                layers.output_weight.reshape(n_out, k, h_last),
+                                layers.hidden_weights[-1])              # (n_out, K, h, h_L)
+        self._hidden_t = tuple(w.transpose(0, 2, 1).copy()
+                               for w in layers.hidden_weights[:-1])      # (K, h_l, h_l+1)
+        self._w1_t = w_first.T.copy()                                    # (n_in, K·h1)
         self._one_hidden = tuple(
             (w, b, (k, w.shape[2], 1), (k, w.shape[2], n_in))
             for w, b in zip(layers.hidden_weights, layers.hidden_biases))
@@ -243,47 +285,59 @@ class ForwardModeNetwork:
         xa[-1] = 1.0
         yt = np.empty((self._n_out, n), dtype=self.dtype)
         jac = np.empty((n, self._n_out, self._n_in), dtype=self.dtype)
-        units: list[np.ndarray] = []
+        buffers, size = None, 0
         for start in range(0, n, self.chunk):
             stop = min(n, start + self.chunk)
-            if not units or units[0].shape[2] != stop - start:
-                units = self._unit_buffers(stop - start)
-            self._evaluate_chunk(xa[:, start:stop], units, yt[:, start:stop], jac[start:stop])
+            if buffers is None or size != stop - start:
+                buffers, size = self._buffers(stop - start), stop - start
+            self._evaluate_chunk(xa[:, start:stop], *buffers, yt[:, start:stop],
+                                 jac[start:stop])
         return yt.T + self._bias_out + x @ self._linear_t, jac
 
-    def _unit_buffers(self, c: int) -> list[np.ndarray]:
-        """Per hidden layer a buffer (K, h_l + 1, c) for its values, last row ones (the bias)."""
+    def _buffers(self, c: int) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+        """Work arrays for chunks of c samples: units, adjoints and the transposed Jacobian.
+
+        Per hidden layer l a buffer (K, h_l + 1, c) for its values, last row ones (the bias);
+        per hidden layer but the last an adjoint buffer (n_out, K, h_l, c); (n_out, n_in, c).
+        """
         units = [np.empty((self._k, h + 1, c), dtype=self.dtype) for h in self._widths]
         for u in units:
             u[:, -1] = 1.0
-        return units
+        adjoints = [np.empty((self._n_out, self._k, h, c), dtype=self.dtype)
+                    for h in self._widths[:-1]]
+        return units, adjoints, np.empty((self._n_out, self._n_in, c), dtype=self.dtype)
 
-    def _evaluate_chunk(self, xa: np.ndarray, units: list[np.ndarray], yt: np.ndarray,
+    def _evaluate_chunk(self, xa: np.ndarray, units: list[np.ndarray],
+                        adjoints: list[np.ndarray], jt: np.ndarray, yt: np.ndarray,
                         jac: np.ndarray) -> None:
         """One chunk of c samples on columns: xa (n_in + 1, c) -> yt (n_out, c), jac (c, ...).
 
-        Units are on rows, so each layer's tangent update is one matrix product per member
-        over all c samples and n_in directions at once and the scaling by σ'(z) runs along
-        contiguous rows. The biases ride in the products as a column of the weights times the
-        ones row of ``xa`` and of each of the ``units`` buffers (no separate array pass).
+        Values go forward layer by layer, units on rows, keeping every σ'(z_l); the biases
+        ride in the products as a column of the weights times the ones row of ``xa`` and of
+        each of the ``units`` buffers. The Jacobian then goes backward from the outputs,
+        J = Σ_members W_out·D_L·W_L·…·D_1·W_1 (D_l = diag σ'(z_l)) multiplied from the left:
+        n_out (3) directions cross every hidden-to-hidden layer instead of the n_in (5) of the
+        single-sample forward pass, which is most of the arithmetic. Each step is one matrix
+        product per (output, member) over the chunk's samples, and each scaling by σ'(z_l) one
+        contiguous pass broadcast over the outputs.
         """
-        k, n_in, c = self._k, self._n_in, xa.shape[1]
+        c = xa.shape[1]
         z = units[0][:, :-1]                                             # (K, h1, c)
-        _, d = self._act(np.matmul(self._w1a, xa, out=z))
-        if not self._hidden_a:
-            jt = self._c1 @ d.reshape(-1, c)                             # (n_out·n_in, c)
-        else:
-            p = self._c1 @ d                                             # (K, h2·n_in, c)
-            for layer, w in enumerate(self._hidden_a):
-                z = units[layer + 1][:, :-1]                             # (K, h', c)
-                _, d = self._act(np.matmul(w, units[layer], out=z))
-                p4 = p.reshape(k, -1, n_in, c)
-                p4 *= d[:, :, None, :]
-                if layer + 1 < len(self._hidden_a):                      # (K, h'', n_in·c)
-                    p = self.layers.hidden_weights[layer + 1] @ p.reshape(k, -1, n_in * c)
-            jt = self.layers.output_weight @ p.reshape(-1, n_in * c)     # (n_out, n_in·c)
+        slopes = [self._act(np.matmul(self._w1a, xa, out=z))[1]]         # σ'(z_l), (K, h_l, c)
+        for layer, w in enumerate(self._hidden_a):
+            z = units[layer + 1][:, :-1]
+            slopes.append(self._act(np.matmul(w, units[layer], out=z))[1])
         np.matmul(self._wo_a, units[-1].reshape(-1, c), out=yt)
-        np.add(jt.reshape(self._n_out, n_in, c).transpose(2, 0, 1), self._linear, out=jac)
+        if not self._hidden_a:
+            jt = (self._c1 @ slopes[0].reshape(-1, c)).reshape(jt.shape)  # (n_out·n_in, c)
+        else:
+            g = np.matmul(self._e, slopes[-1], out=adjoints[-1])         # (n_out, K, h, c)
+            for layer in range(len(self._hidden_t), 0, -1):
+                g *= slopes[layer]
+                g = np.matmul(self._hidden_t[layer - 1], g, out=adjoints[layer - 1])
+            g *= slopes[0]
+            np.matmul(self._w1_t, g.reshape(self._n_out, -1, c), out=jt)  # (n_out, n_in, c)
+        np.add(jt.transpose(2, 0, 1), self._linear, out=jac)
 
     def predict(self, x: np.ndarray) -> np.ndarray:
         """Values (N, n_out) at inputs x (N, n_in), without derivatives."""

@@ -10,8 +10,9 @@ Both train an :class:`~aero_sysid.network.EnsembleMLP` on standardised samples:
 2. The linear path starts at the ordinary-least-squares solution and is pulled toward it
    (``linear_decay``); the MLP starts small and is weight-decayed, so it learns only the residual
    the linear model leaves.
-3. Adam (full batch, or minibatches), early stopping on the validation loss per member, then an
-   optional L-BFGS polish kept only where it improves validation.
+3. Adam (full batch, its gradient summed over chunks of rows, or minibatches), early
+   stopping on the validation loss per member, then an optional L-BFGS polish kept only where
+   it improves validation.
 4. The OLS guard: for each coefficient, unless the ensemble's validation loss beats the OLS
    model's by ``guard_z`` standard errors, the network's nonlinear part for that coefficient is
    switched off, leaving OLS (refitted on all samples). Where the aerodynamics are linear the
@@ -35,6 +36,7 @@ from typing import Any, Callable, Iterator, Mapping, Optional, Sequence
 import numpy as np
 import torch
 
+from aero_sysid.adam import Adam
 from aero_sysid.envelope import Envelope
 from aero_sysid.errors import CheckpointError, ConfigError, TrainingError
 from aero_sysid.model import AeroModel, ModelConfig, Standardiser
@@ -44,6 +46,13 @@ from aero_sysid.samples import SampleSet
 
 Progress = Callable[[int, float, float], None]
 LOSSES = ('mse', 'huber')
+# Rows per forward/backward pass. A step over more rows sums its chunks' gradients, so only one
+# chunk's activations are alive (~6 MiB per layer for 3 members of 32 units) however long the
+# flight: one pass over 10^5 rows runs from main memory at about 3x the time per row, and its
+# autograd graph set the trainer node's peak memory. 4096 rows measured ~20% faster per row
+# still, but 8192 keeps every flight of the studies and benchmarks (up to ~6000 samples) in one
+# pass, so their models are the same to the last bit as without chunks.
+CHUNK_ROWS = 8192
 
 
 @dataclass(frozen=True)
@@ -223,7 +232,9 @@ def correlation_length(residuals: np.ndarray) -> np.ndarray:
     """
     n = residuals.shape[0]
     r = residuals - residuals.mean(axis=0)
-    spectrum = np.fft.rfft(r, 2 * n, axis=0)
+    # Zero-padded to a power of two >= 2N: the circular correlation is then the linear one,
+    # and the transform several times faster than at 2N itself (often with a large prime).
+    spectrum = np.fft.rfft(r, 1 << (2 * n - 1).bit_length(), axis=0)
     acf = np.fft.irfft(np.abs(spectrum) ** 2, axis=0)[:max(1, n // 4)]
     acf = acf / np.where(acf[0] > 0, acf[0], 1.0)
     lags = [int(np.argmax(np.abs(col) < 2.0 / np.sqrt(n))) if np.any(np.abs(col) < 2.0 /
@@ -321,11 +332,60 @@ def _elementwise(r: torch.Tensor, delta: Optional[torch.Tensor]) -> torch.Tensor
     return torch.where(a <= delta, r * r, 2.0 * delta * a - delta * delta)
 
 
+def _weighted_sum(pred: torch.Tensor, y: torch.Tensor, w: torch.Tensor,
+                  delta: Optional[torch.Tensor]) -> torch.Tensor:
+    """Weighted sum of the loss per member, (K,), for predictions (K, N, n_out)."""
+    return (_elementwise(pred - y, delta).mean(dim=2) * w).sum(dim=1)
+
+
 def _member_loss(pred: torch.Tensor, y: torch.Tensor, w: torch.Tensor,
                  delta: Optional[torch.Tensor]) -> torch.Tensor:
     """Weighted mean loss per member, (K,), for predictions (K, N, n_out)."""
-    e = _elementwise(pred - y, delta).mean(dim=2)                     # (K, N)
-    return (e * w).sum(dim=1) / w.sum()
+    return _weighted_sum(pred, y, w, delta) / w.sum()
+
+
+def _chunks(n: int) -> Iterator[slice]:
+    """Slices of at most CHUNK_ROWS covering n rows (one empty slice for none)."""
+    return (slice(s, min(n, s + CHUNK_ROWS)) for s in range(0, max(n, 1), CHUNK_ROWS))
+
+
+def _loss_backward(net: EnsembleMLP, x: torch.Tensor, y: torch.Tensor, w: torch.Tensor,
+                   delta: Optional[torch.Tensor],
+                   penalty: Callable[[], torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Accumulate the gradient of the members' summed mean loss over rows x, plus ``penalty()``.
+
+    Chunk by chunk (:data:`CHUNK_ROWS`), into the parameters' ``.grad``: the gradient of one
+    pass over all rows up to rounding, and exactly that for one chunk (the penalty joins the
+    last chunk's graph as it joined the single pass's). Returns the weighted mean loss per
+    member, (K,), detached, and the penalty's value.
+    """
+    total_w = w.sum()
+    loss = torch.zeros(net.members, dtype=torch.float64)
+    chunks = list(_chunks(len(x)))
+    for c in chunks[:-1]:
+        part = _weighted_sum(net(x[c]), y[c], w[c], delta) / total_w
+        part.sum().backward()
+        loss += part.detach()
+    part = _weighted_sum(net(x[chunks[-1]]), y[chunks[-1]], w[chunks[-1]], delta) / total_w
+    extra = penalty()
+    (part.sum() + extra).backward()
+    return loss + part.detach(), extra.detach()
+
+
+def _evaluate_loss(net: EnsembleMLP, x: torch.Tensor, y: torch.Tensor, w: torch.Tensor,
+                   delta: Optional[torch.Tensor]) -> torch.Tensor:
+    """Weighted mean loss per member, (K,), over rows x, chunk by chunk, without gradients."""
+    with torch.no_grad():
+        total = torch.zeros(net.members, dtype=torch.float64)
+        for c in _chunks(len(x)):
+            total += _weighted_sum(net(x[c]), y[c], w[c], delta)
+        return total / w.sum()
+
+
+def _mean_prediction(net: EnsembleMLP, x: torch.Tensor) -> torch.Tensor:
+    """The members' mean prediction (N, n_out) at rows x, chunk by chunk, without gradients."""
+    with torch.no_grad():
+        return torch.cat([net(x[c]).mean(dim=0) for c in _chunks(len(x))])
 
 
 def _penalty(net: EnsembleMLP, config: TrainingConfig, slope: torch.Tensor) -> torch.Tensor:
@@ -368,15 +428,18 @@ def _train(net: EnsembleMLP, prob: _Problem, config: TrainingConfig, *,
     best_val = torch.full((k,), math.inf, dtype=torch.float64)
     member_best = torch.zeros(k, dtype=torch.long)
     stale = torch.zeros(k, dtype=torch.long)
-    opt = torch.optim.Adam(params, lr=config.learning_rate)
+    opt = Adam(params, lr=config.learning_rate)
     n = len(xt)
     batch = n if config.batch_size is None else min(config.batch_size, n)
     epochs = config.max_epochs if stop_at is None else int(stop_at.max())
 
-    def objective(xb: torch.Tensor, yb: torch.Tensor,
-                  wb: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        loss = _member_loss(net(xb), yb, wb, prob.delta)
-        return loss.sum() + _penalty(net, config, prob.slope), loss
+    def step(xb: torch.Tensor, yb: torch.Tensor, wb: torch.Tensor) -> float:
+        """One Adam step on rows xb; their mean training loss over the members."""
+        opt.zero_grad()
+        loss, _ = _loss_backward(net, xb, yb, wb, prob.delta,
+                                 lambda: _penalty(net, config, prob.slope))
+        opt.step()
+        return float(loss.mean())
 
     def keep(members: torch.Tensor, epoch: int) -> None:
         for b, p in zip(best, params):
@@ -384,8 +447,8 @@ def _train(net: EnsembleMLP, prob: _Problem, config: TrainingConfig, *,
         member_best[members] = epoch
 
     def validate(epoch: int) -> torch.Tensor:
+        val = _evaluate_loss(net, xv, yv, wv, prob.delta)
         with torch.no_grad():
-            val = _member_loss(net(xv), yv, wv, prob.delta)
             better = val < best_val
             if bool(better.any()):
                 keep(better, epoch)
@@ -399,21 +462,13 @@ def _train(net: EnsembleMLP, prob: _Problem, config: TrainingConfig, *,
         validate(0)                    # the initial (OLS or warm-start) weights may be best
     for epoch in range(1, epochs + 1):
         if batch == n:
-            total, loss = objective(xt, yt, wt)
-            opt.zero_grad()
-            total.backward()
-            opt.step()
-            train_loss = float(loss.detach().mean())
+            train_loss = step(xt, yt, wt)
         else:
             perm = torch.randperm(n, generator=generator)
             losses = []
             for s in range(0, n, batch):
                 i = perm[s:s + batch]
-                total, loss = objective(xt[i], yt[i], wt[i])
-                opt.zero_grad()
-                total.backward()
-                opt.step()
-                losses.append(float(loss.detach().mean()) * len(i))
+                losses.append(step(xt[i], yt[i], wt[i]) * len(i))
             train_loss = sum(losses) / n
         val_loss = float(validate(epoch).mean()) if has_val else math.nan
         if stop_at is not None:
@@ -438,9 +493,7 @@ def _train(net: EnsembleMLP, prob: _Problem, config: TrainingConfig, *,
     if wanted and (deadline is None or time.perf_counter() < deadline):
         _polish(net, prob, config, params)
         if has_val:
-            with torch.no_grad():
-                val = _member_loss(net(xv), yv, wv, prob.delta)
-            run.polished = val < best_val
+            run.polished = _evaluate_loss(net, xv, yv, wv, prob.delta) < best_val
         else:
             run.polished = (torch.ones(k, dtype=torch.bool) if polish is None
                             else polish.clone())
@@ -466,10 +519,9 @@ def _polish(net: EnsembleMLP, prob: _Problem, config: TrainingConfig,
 
     def closure() -> torch.Tensor:
         opt.zero_grad()
-        total = (_member_loss(net(xt), yt, wt, prob.delta).sum()
-                 + _penalty(net, config, prob.slope))
-        total.backward()
-        return total
+        loss, penalty = _loss_backward(net, xt, yt, wt, prob.delta,
+                                       lambda: _penalty(net, config, prob.slope))
+        return loss.sum() + penalty
     start = [p.detach().clone() for p in params]
     opt.step(closure)
     if not all(bool(torch.isfinite(p).all()) for p in params):
@@ -488,8 +540,8 @@ def _guard(net: EnsembleMLP, prob: _Problem, out_scaler: Standardiser,
     if len(prob.val) == 0:
         return {}, {}, []
     xv, yv, wv = prob.x[prob.val], prob.y[prob.val], prob.w[prob.val]
+    pred = _mean_prediction(net, xv)                                  # (N, n_out)
     with torch.no_grad():
-        pred = net(xv).mean(dim=0)                                    # (N, n_out)
         ols = prob.intercept + xv @ prob.slope.T
         diff = (_elementwise(pred - yv, prob.delta)
                 - _elementwise(ols - yv, prob.delta)) * wv[:, None]  # (N, n_out)
@@ -545,9 +597,8 @@ def _noise_standard_error(a: np.ndarray, noise: np.ndarray) -> float:
 
 def _ensemble_val_loss(net: EnsembleMLP, prob: _Problem) -> float:
     """Validation loss of the members' mean prediction."""
-    with torch.no_grad():
-        pred = net(prob.x[prob.val]).mean(dim=0, keepdim=True)
-        return float(_member_loss(pred, prob.y[prob.val], prob.w[prob.val], prob.delta)[0])
+    pred = _mean_prediction(net, prob.x[prob.val]).unsqueeze(0)
+    return float(_member_loss(pred, prob.y[prob.val], prob.w[prob.val], prob.delta)[0])
 
 
 def _build(net: EnsembleMLP, samples: SampleSet, in_scaler: Standardiser,

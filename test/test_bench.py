@@ -72,6 +72,8 @@ def test_offline_groups_give_every_figure_as_a_finite_number(tiny):
     errors = doc['details']['evaluation']['max_relative_jacobian_error']
     assert max(errors[m] for m in ('jacfwd', 'autograd', 'vmap_jacfwd')) < 1e-12
     assert errors['finite_diff'] < 1e-5
+    assert errors['forward_mode_float32'] < 1e-5
+    assert doc['details']['evaluation']['float32_entry_relative_error'] < 1e-4
     assert doc['details']['evaluation']['torch_rebuild_relative_error'] < 1e-12
     # Replay estimated every sample the estimator's sampler makes of the validation flight.
     assert doc['details']['replay']['samples'] > 0.9 * len(workload.validation)

@@ -19,10 +19,12 @@ from model_factories import random_model
 import numpy as np
 import pytest
 from ros_helpers import REPO, wait_for
+import yaml
 
 from aero_sysid.checkpoint import load_model, model_to_bytes
 from aero_sysid.errors import CheckpointError
 from aero_sysid.nodes.message_types import message_class, MessageTypeError
+from aero_sysid.vehicle import SAFE_LOADER
 
 HIDDEN = (512, 512)        # 6.4 MB checkpoints: a write takes tens of ms
 CHILD = f"""
@@ -97,13 +99,22 @@ def test_loading_a_model_runs_no_code_path_chosen_by_the_data():
                 continue
             name = ast.unparse(node.func)
             if name in ('eval', 'exec', 'pickle.load', 'pickle.loads', 'marshal.loads',
-                        'yaml.load', 'yaml.unsafe_load', 'os.system'):
+                        'yaml.unsafe_load', 'os.system'):
                 offences.append(f'{source.name}:{node.lineno} {name}')
+            if name == 'yaml.load' and not any(   # only with the package's safe loader
+                    k.arg == 'Loader' and ast.unparse(k.value) == 'SAFE_LOADER'
+                    for k in node.keywords):
+                offences.append(f'{source.name}:{node.lineno} yaml.load without SAFE_LOADER')
             if name == 'torch.load' and not any(
                     k.arg == 'weights_only' and ast.unparse(k.value) == 'True'
                     for k in node.keywords):
                 offences.append(f'{source.name}:{node.lineno} torch.load without weights_only')
     assert offences == []
+    # SAFE_LOADER builds plain data only: a safe constructor, not the full or unsafe one.
+    assert issubclass(SAFE_LOADER, yaml.constructor.SafeConstructor)
+    assert not issubclass(SAFE_LOADER, yaml.constructor.FullConstructor)
+    with pytest.raises(yaml.YAMLError):
+        yaml.load('!!python/object/apply:os.system ["true"]', Loader=SAFE_LOADER)
 
 
 @pytest.mark.parametrize('type_name', ['os/path/join', 'os/msg/system', 'std_msgs/msg/__init__',

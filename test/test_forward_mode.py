@@ -154,3 +154,33 @@ def test_batched_chunks_equal_single_samples(hidden, activation, members, chunk,
         y_one, jac_one = ForwardModeNetwork(model.forward_mode.layers, chunk=n).evaluate(x)
         np.testing.assert_allclose(y, y_one, rtol=1e-12, atol=1e-14)
         np.testing.assert_allclose(jac, jac_one, rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize('hidden,activation,members', ARCHITECTURES)
+def test_batched_jacobians_match_jacfwd_in_float64_and_float32(hidden, activation, members):
+    """The batched (output-end) path against torch; float32 entry by entry within 1e-5."""
+    model = random_model(hidden, activation, members, seed=11)
+    x = inputs(300, seed=12)
+    f = model.torch_function()
+    jac_ref = np.stack([jacfwd(f)(torch.from_numpy(row)).detach().numpy() for row in x])
+    with torch.no_grad():
+        y_ref = np.stack([f(torch.from_numpy(row)).numpy() for row in x])
+    y, jac = model.evaluate(x)
+    assert np.abs(jac - jac_ref).max() <= 1e-10 * np.abs(jac_ref).max()
+    assert np.abs(y - y_ref).max() <= 1e-10 * np.abs(y_ref).max()
+    y32, jac32 = ForwardModeNetwork(model.forward_mode.layers, dtype=np.float32).evaluate(x)
+    assert jac32.dtype == np.float32
+    assert (np.abs(jac32 - jac_ref).max(axis=0) / np.abs(jac_ref).max(axis=0)).max() < 1e-5
+    assert (np.abs(y32 - y_ref).max(axis=0) / np.abs(y_ref).std(axis=0)).max() < 1e-5
+
+
+@pytest.mark.parametrize('hidden,members,chunk', [((32, 32), 3, 248), ((32, 64), 3, 124),
+                                                  ((8,), 1, 256), ((64,), 4, 68)])
+def test_default_chunk_keeps_products_on_one_blas_thread(hidden, members, chunk):
+    """The chunk times the largest weight block (m·k) stays <= 4·65536.
+
+    32·33 → 248, 64·33 → 124, and for one hidden layer the folded (n_out·n_in, K·h1) block,
+    15·256 → 68.
+    """
+    model = random_model(hidden, 'tanh', members)
+    assert model.forward_mode.chunk == chunk

@@ -2,11 +2,13 @@
 
 The project's forward-mode pass (:class:`~aero_sysid.forward_mode.ForwardModeNetwork`) against
 ``torch.func.jacfwd``, ``torch.autograd.functional.jacobian`` and central finite differences,
-all on the same weights: the torch alternatives run :func:`torch_network`, the network rebuilt
-from the same :class:`~aero_sysid.forward_mode.DenseLayers` in float64; finite differences use
-the numpy forward pass (all 2·n_in perturbed inputs in one call). Every alternative takes and
-returns numpy arrays, as the estimator does, so conversions are part of its cost. Each method's
-Jacobian is compared with the forward-mode one so a fast wrong answer cannot pass.
+all on the same weights; batches also with the network's float32 option (its error against
+float64 is reported beside it). The torch alternatives run :func:`torch_network`, the network
+rebuilt from the same :class:`~aero_sysid.forward_mode.DenseLayers` in float64; finite
+differences use the numpy forward pass (all 2·n_in perturbed inputs in one call). Every
+alternative takes and returns numpy arrays, as the estimator does, so conversions are part of
+its cost. Each method's Jacobian is compared with the forward-mode one so a fast wrong answer
+cannot pass.
 """
 
 from dataclasses import dataclass
@@ -20,7 +22,7 @@ from aero_sysid.forward_mode import DenseLayers, ForwardModeNetwork
 from aero_sysid.network import ACTIVATIONS as TORCH_ACTIVATIONS
 
 SINGLE_METHODS = ('forward_mode', 'jacfwd', 'autograd', 'finite_diff')
-BATCH_METHODS = ('forward_mode', 'vmap_jacfwd')
+BATCH_METHODS = ('forward_mode', 'forward_mode_float32', 'vmap_jacfwd')
 # Relative step of the central differences: cube root of float64 epsilon, the error optimum.
 FD_STEP = float(np.finfo(float).eps) ** (1.0 / 3.0)
 
@@ -63,7 +65,9 @@ class EvaluationResult:
     """Per-method single-sample time (µs), batch throughput (samples/s) and Jacobian error.
 
     ``max_error``: the largest |J_method − J_forward_mode| over the test points, relative to the
-    largest |J_forward_mode| (per method; forward mode is 0 by definition); ``torch_rebuild``:
+    largest |J_forward_mode| (per method; forward mode is 0 by definition);
+    ``float32_entry_error``: for the float32 batch, the largest error of any Jacobian entry
+    relative to that entry's largest magnitude over the batch; ``torch_rebuild``:
     the largest |f_rebuilt(x) − f_reference(x)| relative to the largest |f_reference(x)| when a
     reference torch function was given (NaN otherwise).
     """
@@ -74,6 +78,7 @@ class EvaluationResult:
     batch_size: int
     network: str
     torch_rebuild: float
+    float32_entry_error: float
 
 
 def describe(layers: DenseLayers) -> str:
@@ -135,14 +140,20 @@ def measure(layers: DenseLayers, points: np.ndarray, *, batch_size: int = 1000,
                                  block_s=block_s).median_us
     batch = np.resize(points, (batch_size, points.shape[1]))
     vmapped = torch.func.vmap(torch.func.jacfwd(torch_network(layers)))
+    net32 = ForwardModeNetwork(layers, dtype=np.float32)
     batch_fns = {
         'forward_mode': lambda: net.evaluate(batch),
+        'forward_mode_float32': lambda: net32.evaluate(batch),
         'vmap_jacfwd': lambda: vmapped(torch.from_numpy(batch)).numpy(),
     }
     jac_fm = net.evaluate(batch)[1]
+    jac32 = net32.evaluate(batch)[1].astype(float)
+    error['forward_mode_float32'] = float(np.abs(jac32 - jac_fm).max()) / scale
+    entry_error = float((np.abs(jac32 - jac_fm).max(axis=0)
+                         / np.maximum(np.abs(jac_fm).max(axis=0), 1e-300)).max())
     error['vmap_jacfwd'] = float(np.abs(batch_fns['vmap_jacfwd']() - jac_fm).max()) / scale
     throughput = {name: batch_size / time_call(fn, blocks=max(3, blocks // 3),
                                                block_s=block_s * 5).median_s
                   for name, fn in batch_fns.items()}
     return EvaluationResult(single, throughput, error, batch_size, describe(layers),
-                            rebuild_error)
+                            rebuild_error, entry_error)

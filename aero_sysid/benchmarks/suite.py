@@ -54,6 +54,8 @@ def _specs() -> tuple[FigureSpec, ...]:
         FigureSpec(e, 'speedup.finite_diff', '  forward mode vs finite differences', '×'),
         FigureSpec(e, 'batch_samples_per_s.forward_mode', 'derivatives, batch 1000: forward mode',
                    'samples/s', at_least(1e6)),
+        FigureSpec(e, 'batch_samples_per_s.forward_mode_float32', '  forward mode, float32',
+                   'samples/s', at_least(1e6)),
         FigureSpec(e, 'batch_samples_per_s.vmap_jacfwd', '  torch.vmap(jacfwd)', 'samples/s'),
         FigureSpec(e, 'speedup.vmap_jacfwd', '  forward mode vs vmap(jacfwd)', '×'),
         FigureSpec(r, 'replay_samples_per_s', 'offline replay, end to end', 'samples/s',
@@ -168,7 +170,8 @@ def _evaluation(w: Workload, opts: Options) -> _Measured:
     single, batch = res.single_sample_us, res.batch_samples_per_s
     out = _Measured(details={'network': res.network, 'batch_size': res.batch_size,
                              'max_relative_jacobian_error': res.max_error,
-                             'torch_rebuild_relative_error': res.torch_rebuild})
+                             'torch_rebuild_relative_error': res.torch_rebuild,
+                             'float32_entry_relative_error': res.float32_entry_error})
     for name in evaluation.SINGLE_METHODS:
         out.values[f'single_sample_us.{name}'] = single[name]
     for name in ('jacfwd', 'autograd', 'finite_diff'):
@@ -177,6 +180,10 @@ def _evaluation(w: Workload, opts: Options) -> _Measured:
     for name in evaluation.BATCH_METHODS:
         out.values[f'batch_samples_per_s.{name}'] = batch[name]
     out.values['speedup.vmap_jacfwd'] = ratio(batch['forward_mode'], batch['vmap_jacfwd'])
+    out.notes['batch_samples_per_s.forward_mode'] = 'float64'
+    out.notes['batch_samples_per_s.forward_mode_float32'] = (
+        f'every Jacobian entry within {res.float32_entry_error:.0e} of its largest '
+        'magnitude, vs float64')
     out.notes['single_sample_us.forward_mode'] = res.network
     net, x = w.model.forward_mode, np.resize(points, (res.batch_size, points.shape[1]))
 
