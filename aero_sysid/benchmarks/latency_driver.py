@@ -9,12 +9,18 @@ among the samples just published), and its latency is its receive time minus the
 before that sample's ``imu`` was published (``time.perf_counter``, this process). A sample
 whose output has not arrived ``--drain`` s after its phase ends is lost.
 
+The driver keeps its own work out of the figure: every state message is serialised before the
+timing starts and published as CDR bytes (no message conversion between the clock read and the
+``imu`` leaving), the output is taken as bytes on an EventsExecutor and timed on entry to its
+callback (decoded after), and the garbage collector does not scan the prepared messages.
+
 With an empty ``expected`` array nothing is matched: the driver only feeds the graph (memory
 runs) and counts the outputs it receives. rclpy is imported inside :func:`main`.
 """
 
 import argparse
 from dataclasses import asdict, dataclass, field
+import gc
 import json
 import math
 from pathlib import Path
@@ -24,8 +30,8 @@ from typing import Any, Optional
 
 import numpy as np
 
-from aero_sysid.benchmarks.state_sequence import CONTROL_NAMES, StateSequence
-from aero_sysid.records import NS_PER_S
+from aero_sysid.benchmarks.state_sequence import (MESSAGE_KINDS, serialised_messages,
+                                                  StateSequence)
 
 MATCH_WINDOW = 512      # an output is matched among the last this many published samples
 MATCH_TOLERANCE = 1e-9  # largest |received - expected| relative to the output's size
@@ -116,7 +122,8 @@ def main(argv: Optional[list[str]] = None) -> int:
 
     import rclpy
     from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.experimental import EventsExecutor
+    from rclpy.serialization import deserialize_message
     from std_msgs.msg import Float64MultiArray
 
     from aero_sysid.nodes.qos import OUTPUT_QOS, STATE_QOS
@@ -125,21 +132,24 @@ def main(argv: Optional[list[str]] = None) -> int:
     seq = StateSequence.load(args.sequence)
     phases = _parse_phases(args.phases)
     matcher = OutputMatcher(seq.expected)
-    messages = _rclpy_messages(seq, STATE_TYPES)
+    messages = serialised_messages(seq)
+    gc.collect()
+    gc.freeze()
 
     context = Context()
     rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
     node = rclpy.create_node('bench_driver', context=context)
-    executor = SingleThreadedExecutor(context=context)
+    executor = EventsExecutor(context=context)
     executor.add_node(node)
     publishers = {kind: node.create_publisher(STATE_TYPES[kind], kind, STATE_QOS)
-                  for kind in ('odom', 'controls', 'imu')}
+                  for kind in MESSAGE_KINDS}
 
-    def on_output(msg: Any) -> None:
+    def on_output(data: bytes) -> None:
         t = time.perf_counter()
+        msg = deserialize_message(data, Float64MultiArray)
         matcher.receive(np.frombuffer(msg.data, dtype=np.float64), t)
 
-    node.create_subscription(Float64MultiArray, 'derivatives', on_output, OUTPUT_QOS)
+    node.create_subscription(Float64MultiArray, 'derivatives', on_output, OUTPUT_QOS, raw=True)
     result: dict[str, Any] = {'phases': [], 'error': None}
     publish_times = np.full(len(seq), math.nan)
 
@@ -195,7 +205,7 @@ def main(argv: Optional[list[str]] = None) -> int:
             while time.perf_counter() < deadline and (
                     not matcher.matching
                     or np.isnan(matcher.received[start:stop]).any()):
-                executor.spin_once(timeout_sec=0.01)
+                spin_until(time.perf_counter() + 0.01)
             latency = matcher.received[start:stop] - publish_times[start:stop]
             latency = latency[np.isfinite(latency)]
             sent = stop - start
@@ -219,33 +229,6 @@ def main(argv: Optional[list[str]] = None) -> int:
 def _finish(out: Path, result: dict[str, Any], status: int) -> int:
     out.write_text(json.dumps(result, indent=1))
     return status
-
-
-def _rclpy_messages(seq: StateSequence, types: dict[str, Any]) -> list[tuple[Any, Any, Any]]:
-    """(odom, controls, imu) rclpy messages of every sample, built before any timing starts."""
-    out = []
-    for i in range(len(seq)):
-        sec, nanosec = divmod(int(seq.stamps_ns[i]), NS_PER_S)
-        odom = types['odom']()
-        odom.header.stamp.sec, odom.header.stamp.nanosec = sec, nanosec
-        odom.header.frame_id, odom.child_frame_id = 'odom', 'base_link'
-        o = odom.pose.pose.orientation
-        o.x, o.y, o.z, o.w = (float(v) for v in seq.orientation[i])
-        odom.pose.pose.position.z = float(seq.altitude[i])
-        v = odom.twist.twist.linear
-        v.x, v.y, v.z = (float(c) for c in seq.velocity[i])
-        controls = types['controls']()
-        controls.header.stamp = odom.header.stamp
-        controls.name = list(CONTROL_NAMES)
-        controls.position = [float(c) for c in seq.controls[i]]
-        imu = types['imu']()
-        imu.header.stamp, imu.header.frame_id = odom.header.stamp, 'base_link'
-        w, a = imu.angular_velocity, imu.linear_acceleration
-        w.x, w.y, w.z = (float(c) for c in seq.angular_velocity[i])
-        a.x, a.y, a.z = (float(c) for c in seq.specific_force[i])
-        imu.orientation_covariance[0] = -1.0
-        out.append((odom, controls, imu))
-    return out
 
 
 if __name__ == '__main__':

@@ -18,7 +18,8 @@ import numpy as np
 from aero_sysid.benchmarks.processes import (ChildProcess, node_command, ros_environment,
                                              write_node_parameters)
 from aero_sysid.benchmarks.relay_node import relay_array
-from aero_sysid.benchmarks.state_sequence import sample_messages, StateSequence, synthetic_flight
+from aero_sysid.benchmarks.state_sequence import (MESSAGE_KINDS, serialised_messages,
+                                                  StateSequence, synthetic_flight)
 from aero_sysid.errors import AeroSysidError
 from aero_sysid.model import AeroModel
 from aero_sysid.sampling import CoefficientSampler, SamplerConfig
@@ -68,8 +69,8 @@ def estimator_outputs(seq: StateSequence, vehicle: Vehicle, config: SamplerConfi
                       model: AeroModel) -> np.ndarray:
     """The flattened derivatives (N, n_out·n_in) the estimator should publish for each sample.
 
-    Computed with the core sampler and estimator, as the node does; a sample the sampler does
-    not emit gets a NaN row (it can never be matched).
+    Computed with the core sampler and estimator from the bytes the driver publishes, as the
+    node does; a sample the sampler does not emit gets a NaN row (it can never be matched).
     """
     from aero_sysid.estimation import Estimator
 
@@ -77,9 +78,9 @@ def estimator_outputs(seq: StateSequence, vehicle: Vehicle, config: SamplerConfi
     estimator = Estimator(model, config.inputs)
     index = {int(s): i for i, s in enumerate(seq.stamps_ns)}
     expected = np.full((len(seq), len(model.output_names) * len(model.input_names)), math.nan)
-    for i in range(len(seq)):
-        for kind, msg in sample_messages(seq, i).items():
-            for sample in sampler.add(kind, msg):
+    for messages in serialised_messages(seq):
+        for kind, data in zip(MESSAGE_KINDS, messages):
+            for sample in sampler.add_serialised(kind, data):
                 row = index[int(round(sample.stamp * 1e9))]
                 expected[row] = estimator.estimate(sample).jacobian.ravel()
     return expected
@@ -89,27 +90,28 @@ def estimator_work(vehicle: Vehicle, config: SamplerConfig, model: AeroModel,
                    n: int) -> Callable[[], None]:
     """The estimator node's work for ``n`` samples without DDS, as one callable.
 
-    Per sample: the three state messages through the sampler, the estimate, and the two output
-    arrays and the status encoded as messages (rosbags types, the same encoder the node uses).
+    Per sample, as the node does it: the CDR bytes of the three state messages through the
+    sampler, the estimate, and the two output arrays and the status written as CDR bytes.
     """
-    from aero_sysid.arrays import encode, rosbags_types
-    from aero_sysid.bagio import TYPESTORE
+    from aero_sysid.cdr import diagnostic_status
     from aero_sysid.estimation import Estimator
+    from aero_sysid.nodes.message_types import array_serialiser
 
-    seq = synthetic_flight(n, SEQUENCE_RATE_HZ)
-    messages = [sample_messages(seq, i) for i in range(n)]
-    types = rosbags_types(TYPESTORE)
+    messages = serialised_messages(synthetic_flight(n, SEQUENCE_RATE_HZ))
+    derivatives = array_serialiser(model.output_names, model.input_names)
+    coefficients = array_serialiser(model.output_names)
 
     def run() -> None:
         sampler = CoefficientSampler(vehicle, config)
         estimator = Estimator(model, config.inputs)
         for sample_msgs in messages:
-            for kind in ('odom', 'controls', 'imu'):
-                for sample in sampler.add(kind, sample_msgs[kind]):
+            for kind, data in zip(MESSAGE_KINDS, sample_msgs):
+                for sample in sampler.add_serialised(kind, data):
                     estimate = estimator.estimate(sample)
-                    encode(estimate.coefficient_array(), types)
-                    encode(estimate.derivative_array(), types)
-                    estimate.status()
+                    derivatives(estimate.jacobian)
+                    coefficients(estimate.coefficients)
+                    level, message, values = estimate.status()
+                    diagnostic_status(level, 'estimate', message, 'estimator', values)
     return run
 
 

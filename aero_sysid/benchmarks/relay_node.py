@@ -1,7 +1,9 @@
 """The DDS baseline: a bare relay that subscribes to the state topics and republishes.
 
-Same subscriptions (``imu``, ``odom``, ``controls``, state QoS) and the same output as the
-estimator (a ``derivatives`` Float64MultiArray of the same labels and size, output QoS), but no
+Same subscriptions (``imu``, ``odom``, ``controls``, state QoS, taken as CDR bytes whose fields
+are read as the estimator's sampler reads them), the same output (a ``derivatives``
+Float64MultiArray of the same labels and size, output QoS, written as CDR bytes the same way) and
+the same executor (:func:`aero_sysid.nodes.startup.run_node` with ``low_latency``), but no
 computation: once all three messages of a stamp have arrived it publishes an array whose first
 element is that stamp (s) and the rest zeros. The estimator's latency minus this one is the
 estimator's own cost.
@@ -10,8 +12,9 @@ Run as ``python -m aero_sysid.benchmarks.relay_node --ros-args -p rows:=CL,CD,Cm
 rclpy is imported inside :func:`main` so the module can be imported without ROS.
 """
 
+from functools import partial
 import sys
-from typing import Any, Optional
+from typing import Optional
 
 import numpy as np
 
@@ -50,39 +53,37 @@ def relay_array(stamp_ns: int, rows: tuple[str, ...], cols: tuple[str, ...]) -> 
 def main(args: Optional[list[str]] = None) -> int:
     """Run the relay until shutdown."""
     import rclpy
-    from rclpy.executors import ExternalShutdownException
+    from rclpy.node import Node
     from std_msgs.msg import Float64MultiArray
 
-    from aero_sysid.arrays import encode, rclpy_types
+    from aero_sysid.cdr import read_fields
+    from aero_sysid.nodes.message_types import array_serialiser
     from aero_sysid.nodes.qos import OUTPUT_QOS, STATE_QOS
+    from aero_sysid.nodes.startup import run_node
     from aero_sysid.nodes.state_input import STATE_TYPES
+    from aero_sysid.records import MESSAGE_TYPES
 
-    rclpy.init(args=args)
-    node = rclpy.create_node('relay')
-    rows = tuple(node.declare_parameter('rows', 'CL,CD,Cm').value.split(','))
-    cols = tuple(node.declare_parameter(
-        'cols', 'alpha,q_hat,airspeed,elevator,throttle').value.split(','))
-    types = rclpy_types()
-    publisher = node.create_publisher(Float64MultiArray, 'derivatives', OUTPUT_QOS)
-    counter = StampCounter()
+    def make_node() -> Node:
+        node = rclpy.create_node('relay')
+        rows = tuple(node.declare_parameter('rows', 'CL,CD,Cm').value.split(','))
+        cols = tuple(node.declare_parameter(
+            'cols', 'alpha,q_hat,airspeed,elevator,throttle').value.split(','))
+        serialiser = array_serialiser(rows, cols)
+        publisher = node.create_publisher(Float64MultiArray, 'derivatives', OUTPUT_QOS)
+        counter = StampCounter()
 
-    def on_message(msg: Any) -> None:
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        if counter.complete(stamp):
-            publisher.publish(encode(relay_array(stamp, rows, cols), types))
+        def on_message(kind: str, data: bytes) -> None:
+            sec, nanosec, _ = read_fields(MESSAGE_TYPES[kind], data)
+            stamp = sec * 1_000_000_000 + nanosec
+            if counter.complete(stamp):
+                publisher.publish(serialiser(relay_array(stamp, rows, cols).values))
 
-    subscriptions = [node.create_subscription(STATE_TYPES[kind], kind, on_message, STATE_QOS)
-                     for kind in STATE_KINDS]
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        for sub in subscriptions:
-            node.destroy_subscription(sub)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+        for kind in STATE_KINDS:
+            node.create_subscription(STATE_TYPES[kind], kind, partial(on_message, kind),
+                                     STATE_QOS, raw=True)
+        return node
+
+    return run_node(make_node, 'relay', args, low_latency=True)
 
 
 if __name__ == '__main__':

@@ -6,14 +6,13 @@ wings-level pitch and speed oscillation whose inputs never repeat, so each sampl
 are distinct and a received ``derivatives`` message can be matched to its sample by value.
 
 The sequence (and, for the estimator, the derivatives expected for each sample) is written to an
-``.npz`` file that the benchmark driver process reads; the driver builds rclpy messages from it,
-the parent process builds duck-typed ones (:func:`sample_messages`) for the core sampler.
+``.npz`` file that the benchmark driver process reads. Both the driver (which publishes them) and
+the parent process (which feeds them to the core sampler for the expected outputs) use the same
+CDR bytes of each message (:func:`serialised_messages`).
 """
 
 from dataclasses import dataclass, fields
 from pathlib import Path
-from types import SimpleNamespace
-from typing import Any
 
 import numpy as np
 
@@ -22,6 +21,7 @@ from aero_sysid.atmosphere import GRAVITY
 from aero_sysid.records import NS_PER_S
 
 CONTROL_NAMES = ('elevator', 'aileron', 'rudder', 'throttle')
+MESSAGE_KINDS = ('odom', 'controls', 'imu')   # the messages of one sample, in publish order
 
 
 @dataclass(frozen=True)
@@ -95,26 +95,38 @@ def synthetic_flight(n: int, rate_hz: float, start_s: float = 1000.0) -> StateSe
         expected=np.zeros((n, 0)))
 
 
-def _xyz(v: np.ndarray) -> SimpleNamespace:
-    return SimpleNamespace(x=float(v[0]), y=float(v[1]), z=float(v[2]))
+def serialised_messages(seq: StateSequence) -> list[tuple[bytes, bytes, bytes]]:
+    """The CDR bytes of every sample's messages (:data:`MESSAGE_KINDS`), as rclpy would send them.
 
+    Odometry frames ``odom`` → ``base_link``; the IMU has no orientation (covariance[0] = -1).
+    """
+    from aero_sysid.bagio import TYPESTORE
 
-def sample_messages(seq: StateSequence, i: int) -> dict[str, Any]:
-    """Duck-typed ``imu``, ``odom`` and ``controls`` messages of sample ``i`` (kind → message)."""
-    sec, nanosec = divmod(int(seq.stamps_ns[i]), NS_PER_S)
-    header = SimpleNamespace(stamp=SimpleNamespace(sec=sec, nanosec=nanosec), frame_id='base_link')
-    qx, qy, qz, qw = (float(v) for v in seq.orientation[i])
-    return {
-        'odom': SimpleNamespace(
-            header=header, child_frame_id='base_link',
-            pose=SimpleNamespace(pose=SimpleNamespace(
-                position=SimpleNamespace(x=0.0, y=0.0, z=float(seq.altitude[i])),
-                orientation=SimpleNamespace(x=qx, y=qy, z=qz, w=qw))),
-            twist=SimpleNamespace(twist=SimpleNamespace(linear=_xyz(seq.velocity[i]),
-                                                        angular=_xyz(seq.angular_velocity[i])))),
-        'controls': SimpleNamespace(header=header, name=list(CONTROL_NAMES),
-                                    position=[float(v) for v in seq.controls[i]],
-                                    velocity=[], effort=[]),
-        'imu': SimpleNamespace(header=header, angular_velocity=_xyz(seq.angular_velocity[i]),
-                               linear_acceleration=_xyz(seq.specific_force[i])),
-    }
+    def serialise(msg: object) -> bytes:
+        return bytes(TYPESTORE.serialize_cdr(msg, msg.__msgtype__))  # type: ignore[attr-defined]
+
+    t = TYPESTORE.types
+    vector, quaternion = t['geometry_msgs/msg/Vector3'], t['geometry_msgs/msg/Quaternion']
+    zero = vector(0.0, 0.0, 0.0)
+    imu_orientation = np.zeros(9)
+    imu_orientation[0] = -1.0
+    out = []
+    for i in range(len(seq)):
+        stamp = t['builtin_interfaces/msg/Time'](*divmod(int(seq.stamps_ns[i]), NS_PER_S))
+        odom = t['nav_msgs/msg/Odometry'](
+            t['std_msgs/msg/Header'](stamp, 'odom'), 'base_link',
+            t['geometry_msgs/msg/PoseWithCovariance'](t['geometry_msgs/msg/Pose'](
+                t['geometry_msgs/msg/Point'](0.0, 0.0, float(seq.altitude[i])),
+                quaternion(*(float(v) for v in seq.orientation[i]))), np.zeros(36)),
+            t['geometry_msgs/msg/TwistWithCovariance'](t['geometry_msgs/msg/Twist'](
+                vector(*(float(v) for v in seq.velocity[i])), zero), np.zeros(36)))
+        controls = t['sensor_msgs/msg/JointState'](
+            t['std_msgs/msg/Header'](stamp, ''), list(CONTROL_NAMES),
+            np.asarray(seq.controls[i], dtype=np.float64), np.zeros(0), np.zeros(0))
+        imu = t['sensor_msgs/msg/Imu'](
+            t['std_msgs/msg/Header'](stamp, 'base_link'), quaternion(0.0, 0.0, 0.0, 1.0),
+            imu_orientation,
+            vector(*(float(v) for v in seq.angular_velocity[i])), np.zeros(9),
+            vector(*(float(v) for v in seq.specific_force[i])), np.zeros(9))
+        out.append((serialise(odom), serialise(controls), serialise(imu)))
+    return out

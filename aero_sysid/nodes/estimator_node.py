@@ -2,13 +2,19 @@
 
 For every state sample the sampler completes it publishes, in this order:
 
-- ``coefficients`` (std_msgs/Float64MultiArray, 1-D labelled) and ``derivatives`` (2-D, rows =
-  coefficients, columns = inputs), as INTERFACE.md specifies, once a model is loaded;
+- ``derivatives`` (std_msgs/Float64MultiArray, 2-D, rows = coefficients, columns = inputs; first,
+  as the controllers' input) and ``coefficients`` (1-D labelled), as INTERFACE.md specifies, once
+  a model is loaded;
 - ``estimate_status`` (diagnostic_msgs/DiagnosticStatus): level OK for a valid estimate, WARN
   when the sample lies outside the training envelope (the numbers above are still published),
   ERROR when no model is loaded yet or the estimate is not finite (nothing is published on the
   two estimate topics); the message says why, and ``values`` carry ``stamp`` (s, the state
   sample's stamp), ``valid`` and ``model_version``.
+
+All three are published as CDR bytes written straight from the numbers (the layout of the two
+arrays is serialised once per model), not as messages built per estimate; the state topics are
+taken as bytes too (:mod:`aero_sysid.nodes.state_input`), and the node spins on rclpy's
+EventsExecutor (:mod:`aero_sysid.nodes.startup`).
 
 A state topic silent for more than ``source_timeout`` s is stale: the estimator publishes one
 ``estimate_status`` at level STALE (``valid`` false, the latest sample's stamp) naming it, says
@@ -25,17 +31,19 @@ from collections import Counter
 from functools import partial
 from typing import Any, Mapping, Optional
 
-from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
-from aero_sysid.arrays import encode, rclpy_types
+from aero_sysid import cdr
+from aero_sysid.arrays import ArraySerialiser
 from aero_sysid.checkpoint import load_model, model_from_bytes
 from aero_sysid.errors import CheckpointError, ConfigError
 from aero_sysid.estimation import Estimate, Estimator
-from aero_sysid.health import Health, Rates, STALE, Status, summarise
+from aero_sysid.health import ERROR, Health, Rates, STALE, Status, summarise
 from aero_sysid.model import AeroModel
 from aero_sysid.nodes.diagnostics import DiagnosticsPublisher
+from aero_sysid.nodes.message_types import array_serialiser
 from aero_sysid.nodes.parameters import (NodeParameters, ParameterSpec, SAMPLER_SPECS,
                                          sampler_config_from, VEHICLE_SPECS, vehicle_from)
 from aero_sysid.nodes.qos import MODEL_QOS, OUTPUT_QOS
@@ -74,7 +82,8 @@ class EstimatorNode(Node):
         self._health = Health()
         self._rates = Rates()
         self._counts: Counter[str] = Counter()
-        self._types = rclpy_types()
+        # Output writers, rebuilt for each model's names (its input order may differ).
+        self._serialisers = self._array_serialisers(self._names[1], self._names[0])
         self._last_stamp: Optional[float] = None   # s, the latest sample estimated
         self._pub_coefficients = self.create_publisher(Float64MultiArray, 'coefficients',
                                                        OUTPUT_QOS)
@@ -125,18 +134,25 @@ class EstimatorNode(Node):
 
     def _install(self, model: AeroModel, source: str) -> None:
         self._estimator = Estimator(model, self._names[0])
+        self._serialisers = self._array_serialisers(model.output_names, model.input_names)
         self._counts['models'] += 1
         self.get_logger().info(f'model version {model.version} from {source}: '
                                f'{",".join(model.output_names)} of {",".join(model.input_names)}')
 
     # --- estimates ---------------------------------------------------------------------------
 
+    @staticmethod
+    def _array_serialisers(rows: tuple[str, ...], cols: tuple[str, ...]
+                           ) -> tuple[ArraySerialiser, ArraySerialiser]:
+        """CDR writers of ``coefficients`` (``rows``) and ``derivatives`` (rows × cols)."""
+        return array_serialiser(rows), array_serialiser(rows, cols)
+
     def _on_samples(self, samples: list[Sample]) -> None:
         for sample in samples:
             self._last_stamp = sample.stamp
             if self._estimator is None:
                 self._counts['no_model'] += 1
-                self._publish_status(DiagnosticStatus.ERROR, 'no model loaded', {
+                self._publish_status(ERROR, 'no model loaded', {
                     'stamp': f'{sample.stamp:.9f}', 'valid': 'false', 'model_version': ''})
                 continue
             estimate = self._estimator.estimate(sample)
@@ -145,14 +161,14 @@ class EstimatorNode(Node):
     def _publish(self, estimate: Estimate) -> None:
         self._counts['estimates'] += 1
         if estimate.finite:
-            self._pub_coefficients.publish(encode(estimate.coefficient_array(), self._types))
-            self._pub_derivatives.publish(encode(estimate.derivative_array(), self._types))
+            coefficients, derivatives = self._serialisers
+            self._pub_derivatives.publish(derivatives(estimate.jacobian))
+            self._pub_coefficients.publish(coefficients(estimate.coefficients))
         else:
             self._warn('non_finite_estimate', f'at {estimate.stamp:.3f} s: not published')
         if not estimate.valid:
             self._counts['invalid'] += 1
-        level, message, values = estimate.status()
-        self._publish_status(bytes([level]), message, values)
+        self._publish_status(*estimate.status())
 
     def _check_sources(self) -> None:
         """Timer: flag topics that went silent (once) and log those that resumed."""
@@ -163,16 +179,15 @@ class EstimatorNode(Node):
             self._warn('stale_source', text)
             if self._last_stamp is not None:
                 version = '' if self._estimator is None else str(self._estimator.model.version)
-                self._publish_status(bytes([STALE]), text, {
+                self._publish_status(STALE, text, {
                     'stamp': f'{self._last_stamp:.9f}', 'valid': 'false',
                     'model_version': version})
         if back:
             self.get_logger().info(f'{", ".join(back)} resumed')
 
-    def _publish_status(self, level: bytes, message: str, values: Mapping[str, str]) -> None:
-        self._pub_status.publish(DiagnosticStatus(
-            level=level, name='estimate', message=message, hardware_id=self.get_name(),
-            values=[KeyValue(key=k, value=v) for k, v in values.items()]))
+    def _publish_status(self, level: int, message: str, values: Mapping[str, str]) -> None:
+        self._pub_status.publish(cdr.diagnostic_status(level, 'estimate', message,
+                                                       self.get_name(), values))
 
     # --- parameters, health ------------------------------------------------------------------
 
@@ -203,4 +218,4 @@ class EstimatorNode(Node):
 
 def main(args: Optional[list[str]] = None) -> int:
     """Run the estimator node until shutdown; 1 if its parameters or model are refused."""
-    return run_node(EstimatorNode, 'estimator', args)
+    return run_node(EstimatorNode, 'estimator', args, low_latency=True)

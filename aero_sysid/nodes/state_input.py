@@ -3,6 +3,10 @@
 Subscribes to ``imu``, ``odom``, ``controls``, ``air_velocity`` and ``thrust`` (best effort, see
 :mod:`aero_sysid.nodes.qos`), feeds every message to one
 :class:`~aero_sysid.sampling.CoefficientSampler` and hands the samples it completes to the node.
+Messages are taken as their CDR bytes (``raw=True``) and the sampler reads only the fields it
+needs from them, several times cheaper than rclpy building the whole message (an Odometry is two
+36-element covariances and a dozen nested objects). Every Jazzy RMW sends plain CDR; a payload
+that is not (or is cut short) is rejected by the sampler as 'malformed', like any bad message.
 A backward clock jump (a looped bag with ``use_sim_time``) resets the sampler. Faults the sampler
 counts become rate-limited warnings through :class:`~aero_sysid.health.Health`; stamp rejections
 per topic and each topic's stamp delay feed a :class:`~aero_sysid.health.StampMonitor`, and the
@@ -12,11 +16,11 @@ arrival of usable messages a :class:`~aero_sysid.health.SourceWatch` (which topi
 from collections import Counter
 from functools import partial
 import time
-from typing import Any, Callable, Optional
+from typing import Callable, Optional
 
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped
 from nav_msgs.msg import Odometry
-from rclpy.clock import JumpThreshold, TimeJump
+from rclpy.clock import JumpThreshold, ROSClock, TimeJump
 from rclpy.duration import Duration
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
@@ -32,6 +36,7 @@ STATE_TYPES = {'imu': Imu, 'odom': Odometry, 'controls': JointState,
 # Sampler counters that count normal traffic rather than faults.
 _TRAFFIC_PREFIXES = ('accepted_', 'ignored_')
 _TRAFFIC_KEYS = ('samples', 'resets')
+_ACCEPTED = {kind: f'accepted_{kind}' for kind in STATE_TYPES}
 
 
 class StateInput:
@@ -57,10 +62,14 @@ class StateInput:
         self.sampler = CoefficientSampler(vehicle, config)
         self._seen: dict[str, int] = {}
         self._seen_rejections: dict[tuple[str, str], int] = {}
+        self._clock = node.get_clock()
+        # Receive time for the stamp delay: the system clock unless sim time drives the node's
+        # clock (reading it through rclpy costs ~3 µs a message); kept current on clock change.
+        self._sim_time = self._uses_sim_time()
         self._subs = [node.create_subscription(cls, kind, partial(self._on_message, kind),
-                                               STATE_QOS)
+                                               STATE_QOS, raw=True)
                       for kind, cls in STATE_TYPES.items()]
-        self._jump = node.get_clock().create_jump_callback(
+        self._jump = self._clock.create_jump_callback(
             JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1),
                           on_clock_change=True),
             post_callback=self._on_jump)
@@ -80,33 +89,40 @@ class StateInput:
         """The ``stamps`` and ``sources`` diagnostic statuses of node ``name``."""
         return [self.stamps.status(name), self.sources.status(name)]
 
-    def _on_message(self, kind: str, msg: Any) -> None:
-        accepted = self.sampler.counters.get(f'accepted_{kind}', 0)
-        samples = self.sampler.add(kind, msg)
+    def _on_message(self, kind: str, data: bytes) -> None:
+        sampler = self.sampler
+        counters = sampler.counters
+        accepted = counters.get(_ACCEPTED[kind], 0)
+        samples = sampler.add_serialised(kind, data)
+        now_ns = self._clock.now().nanoseconds if self._sim_time else time.time_ns()
         self.last_input = time.monotonic()
-        stamp = self.sampler.last_stamp_ns(kind)
-        if self.sampler.counters.get(f'accepted_{kind}', 0) > accepted and stamp is not None:
-            self.sources.seen(kind)
-            now = self._node.get_clock().now().nanoseconds
-            self.stamps.observe(kind, (now - stamp) / NS_PER_S)
-        self._account()
-        if samples:
+        if samples:           # the estimates first: the bookkeeping below is off their latency
             self._on_samples(samples)
+        if counters.get(_ACCEPTED[kind], 0) > accepted:
+            stamp = sampler.last_stamp_ns(kind)
+            if stamp is not None:
+                self.sources.seen(kind)
+                self.stamps.observe(kind, (now_ns - stamp) / NS_PER_S)
+        self._account()
 
     def _on_jump(self, jump: TimeJump) -> None:
+        self._sim_time = self._uses_sim_time()
         self.sampler.reset()
         self._account()
         self._node.get_logger().info(
             f'clock jumped by {jump.delta.nanoseconds * 1e-9:+.3f} s: sampler reset')
 
+    def _uses_sim_time(self) -> bool:
+        return isinstance(self._clock, ROSClock) and self._clock.ros_time_is_active
+
     def _account(self) -> None:
         """Move the sampler's counter increments into :attr:`traffic`, ``health``, ``stamps``."""
-        for key, total in self.sampler.rejections.items():
-            new = total - self._seen_rejections.get(key, 0)
+        for topic_reason, total in self.sampler.rejections.items():
+            new = total - self._seen_rejections.get(topic_reason, 0)
             if new > 0:
-                self._seen_rejections[key] = total
-                if key[1] in STAMP_REASONS:
-                    self.stamps.reject(*key, n=new)
+                self._seen_rejections[topic_reason] = total
+                if topic_reason[1] in STAMP_REASONS:
+                    self.stamps.reject(*topic_reason, n=new)
         for key, total in self.sampler.counters.items():
             new = total - self._seen.get(key, 0)
             if new <= 0:
