@@ -205,16 +205,18 @@ def test_every_bad_message_is_counted_and_the_estimator_keeps_serving(context, m
 
 
 def test_a_silent_source_is_flagged_stale_and_estimates_resume_with_it(context, model_file):
-    node = _estimator(context, model_file, Parameter('source_timeout', value=0.3))
+    node = _estimator(context, model_file, Parameter('source_timeout', value=0.5))
     driver = Driver(context, [node], {'coefficients': Float64MultiArray,
                                       'estimate_status': DiagnosticStatus,
                                       '/diagnostics': DiagnosticArray})
     status = driver.received['estimate_status']
+    # Built beforehand, so the sends follow each other with no pause every source would show.
+    start = [(kind, msg) for kind, _, msg in messages(30)]
+    # Odometry stops for 1.5 s of wall and data time; IMU and controls go on at 100 Hz.
+    gap = [(kind, msg) for kind, _, msg in messages(150, NS + 30 * STEP) if kind != 'odom']
     try:
-        driver.send([(kind, msg) for kind, _, msg in messages(30)])
+        driver.send(start)
         n_before = len(driver.received['coefficients'])
-        # Odometry stops for 1.5 s of wall and data time; IMU and controls go on at 100 Hz.
-        gap = [(kind, msg) for kind, _, msg in messages(150, NS + 30 * STEP) if kind != 'odom']
         driver.send(gap, pace=0.1)
         in_gap = len(driver.received['coefficients']) - n_before
         stale = [s for s in status if s.level == STALE]
@@ -227,7 +229,7 @@ def test_a_silent_source_is_flagged_stale_and_estimates_resume_with_it(context, 
     assert n_before == 30 and in_gap == 0              # nothing estimated without odometry
     # One notice for odometry (imu and controls only go silent when the test ends).
     assert [s.message for s in stale if 'odom' in s.message] == [
-        'stale: odom silent for more than 0.3 s']
+        'stale: odom silent for more than 0.5 s']
     assert {kv.key: kv.value for kv in stale[0].values}['valid'] == 'false'
     assert sources.level == DiagnosticStatus.STALE and 'odom silent for' in sources.message
     assert node._health.counts['stale_source'] >= 1 and node._health.counts['stale'] > 0

@@ -317,7 +317,7 @@ def _node_latency(w: Workload, opts: Options, work: Path) -> _Measured:
     t0 = time.perf_counter()
     cost()
     out.values['estimator_cpu_us_per_sample'] = (time.perf_counter() - t0) / 2000 * 1e6
-    out.notes['estimator_cpu_us_per_sample'] = 'sampler + estimate + encode, in process'
+    out.notes['estimator_cpu_us_per_sample'] = 'sampler + estimate + serialise, in process'
     out.profile = cost
     return out
 
