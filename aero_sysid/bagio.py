@@ -16,6 +16,7 @@ from rosbags.rosbag2 import (CompressionFormat, CompressionMode, Reader, ReaderE
                              StoragePlugin, Writer, WriterError)
 from rosbags.typesys import Stores, get_typestore
 
+from aero_sysid.arrays import ArraySerialiser, rosbags_types
 from aero_sysid.errors import BagError
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -176,3 +177,17 @@ class BagWriter:
                 shutil.rmtree(self.out)
             os.replace(self._partial, self.out)
         shutil.rmtree(self._staging, ignore_errors=True)
+
+
+def array_serialiser(rows: tuple[str, ...],
+                     cols: Optional[tuple[str, ...]] = None) -> ArraySerialiser:
+    """CDR writer of the labelled Float64MultiArrays with these labels (1-D without ``cols``).
+
+    The template is rosbags' serialisation, whose bytes a bag stores and a raw publisher sends
+    as they are (rclpy's ``serialize_message`` may pad the end).
+    """
+    return ArraySerialiser(rows, cols, rosbags_types(TYPESTORE), _serialise_array)
+
+
+def _serialise_array(msg: Any) -> bytes:
+    return bytes(TYPESTORE.serialize_cdr(msg, 'std_msgs/msg/Float64MultiArray'))

@@ -371,7 +371,10 @@ def test_every_queue_is_keep_last_and_bounded(context, model_file):
                                                          parameter_overrides=_vehicle())]
     try:
         for node in nodes:
-            for endpoint in list(node.subscriptions) + list(node.publishers):
+            endpoints = list(node.subscriptions) + list(node.publishers)
+            # Every node has its inputs and outputs (and rclpy's /parameter_events, /rosout).
+            assert len(endpoints) >= 4, (node.get_name(), len(endpoints))
+            for endpoint in endpoints:
                 qos = endpoint.qos_profile
                 assert qos.history == HistoryPolicy.KEEP_LAST, (node.get_name(), endpoint.topic)
                 assert 1 <= qos.depth <= 2000, (node.get_name(), endpoint.topic, qos.depth)

@@ -11,9 +11,9 @@ from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64MultiArray
 
 from aero_sysid.arrays import decode
+from aero_sysid.bagio import array_serialiser
 from aero_sysid.benchmarks.state_sequence import (CONTROL_NAMES, MESSAGE_KINDS,
                                                   serialised_messages, synthetic_flight)
-from aero_sysid.nodes.message_types import array_serialiser
 from aero_sysid.nodes.state_input import STATE_TYPES
 from aero_sysid.records import NS_PER_S
 

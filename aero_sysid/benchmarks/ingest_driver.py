@@ -14,7 +14,6 @@ report. rclpy is imported inside :func:`main`.
 """
 
 import argparse
-import json
 from pathlib import Path
 import sys
 import time
@@ -22,6 +21,7 @@ from typing import Any, Optional
 
 import numpy as np
 
+from aero_sysid.benchmarks.driver_graph import DriverGraph, parse_phases, write_result
 from aero_sysid.sample_arrays import sample_array
 
 SETTLE_TIMEOUT_S = 8.0
@@ -44,9 +44,7 @@ def main(argv: Optional[list[str]] = None) -> int:
                         help='record the trainer until this many seconds after the last phase')
     args = parser.parse_args(argv)
 
-    import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
@@ -59,13 +57,10 @@ def main(argv: Optional[list[str]] = None) -> int:
     types = rclpy_types()
     messages = [encode(sample_array(float(stamps[i]), inputs[i], coefficients[i], *names), types)
                 for i in range(len(stamps))]
-    phases = [(float(r), int(n)) for r, n in (p.split(':') for p in args.phases.split(','))]
+    phases = parse_phases(args.phases)
 
-    context = Context()
-    rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-    node = rclpy.create_node('bench_ingest_driver', context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
+    graph = DriverGraph('bench_ingest_driver', SingleThreadedExecutor)
+    node, spin_until = graph.node, graph.spin_until
     publisher = node.create_publisher(Float64MultiArray, 'samples', SAMPLES_QOS)
     models: list[tuple[float, int]] = []          # (arrival time s, payload bytes)
     reports: list[tuple[float, int, int]] = []    # (arrival time s, buffered, queued)
@@ -89,10 +84,6 @@ def main(argv: Optional[list[str]] = None) -> int:
     node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
     result: dict[str, Any] = {'phases': [], 'error': None}
 
-    def spin_until(deadline: float) -> None:
-        while (wait := deadline - time.perf_counter()) > 0:
-            executor.spin_once(timeout_sec=wait)
-
     def settled_buffer(after: float) -> Optional[int]:
         """Buffered count once two reports after ``after`` show nothing queued and no growth."""
         deadline = time.perf_counter() + SETTLE_TIMEOUT_S
@@ -108,12 +99,12 @@ def main(argv: Optional[list[str]] = None) -> int:
         while publisher.get_subscription_count() < 1 or not reports:
             if time.perf_counter() - t0 > args.discovery_timeout:
                 result['error'] = 'trainer not discovered (no subscription or diagnostics)'
-                return _finish(args.out, result, 1)
+                return write_result(args.out, result, 1)
             spin_until(time.perf_counter() + 0.05)
         while reports[-1][2] != 0:                # nothing may be queued before we start
             if time.perf_counter() - t0 > args.discovery_timeout:
                 result['error'] = 'trainer diagnostics never showed an empty queue'
-                return _finish(args.out, result, 1)
+                return write_result(args.out, result, 1)
             spin_until(time.perf_counter() + 0.05)
         before = reports[-1][1]
         i, t_end = 0, time.perf_counter()
@@ -140,16 +131,9 @@ def main(argv: Optional[list[str]] = None) -> int:
         result['model_arrivals_s'] = [t - t0 for t, _ in models]
         result['model_bytes'] = [n for _, n in models]
         result['update_rates'] = [(t - t0, rate) for t, rate in update_rates]
-        return _finish(args.out, result, 0)
+        return write_result(args.out, result, 0)
     finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
-
-
-def _finish(out: Path, result: dict[str, Any], status: int) -> int:
-    out.write_text(json.dumps(result, indent=1))
-    return status
+        graph.close()
 
 
 if __name__ == '__main__':

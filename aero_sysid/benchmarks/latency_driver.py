@@ -21,7 +21,6 @@ runs) and counts the outputs it receives. rclpy is imported inside :func:`main`.
 import argparse
 from dataclasses import asdict, dataclass, field
 import gc
-import json
 import math
 from pathlib import Path
 import sys
@@ -30,6 +29,7 @@ from typing import Any, Optional
 
 import numpy as np
 
+from aero_sysid.benchmarks.driver_graph import DriverGraph, parse_phases, write_result
 from aero_sysid.benchmarks.state_sequence import (MESSAGE_KINDS, serialised_messages,
                                                   StateSequence)
 
@@ -99,14 +99,6 @@ class OutputMatcher:
         return index
 
 
-def _parse_phases(text: str) -> list[tuple[float, int]]:
-    phases = []
-    for item in text.split(','):
-        rate, count = item.split(':')
-        phases.append((float(rate), int(count)))
-    return phases
-
-
 def main(argv: Optional[list[str]] = None) -> int:
     """Run the driver; writes the results JSON and returns 0, or 1 if the node never answered."""
     parser = argparse.ArgumentParser(prog='latency_driver', description=__doc__.splitlines()[0])
@@ -120,8 +112,6 @@ def main(argv: Optional[list[str]] = None) -> int:
     parser.add_argument('--drain', type=float, default=0.5)
     args = parser.parse_args(argv)
 
-    import rclpy
-    from rclpy.context import Context
     from rclpy.experimental import EventsExecutor
     from rclpy.serialization import deserialize_message
     from std_msgs.msg import Float64MultiArray
@@ -130,17 +120,14 @@ def main(argv: Optional[list[str]] = None) -> int:
     from aero_sysid.nodes.state_input import STATE_TYPES
 
     seq = StateSequence.load(args.sequence)
-    phases = _parse_phases(args.phases)
+    phases = parse_phases(args.phases)
     matcher = OutputMatcher(seq.expected)
     messages = serialised_messages(seq)
     gc.collect()
     gc.freeze()
 
-    context = Context()
-    rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-    node = rclpy.create_node('bench_driver', context=context)
-    executor = EventsExecutor(context=context)
-    executor.add_node(node)
+    graph = DriverGraph('bench_driver', EventsExecutor)
+    node, spin_until = graph.node, graph.spin_until
     publishers = {kind: node.create_publisher(STATE_TYPES[kind], kind, STATE_QOS)
                   for kind in MESSAGE_KINDS}
 
@@ -152,10 +139,6 @@ def main(argv: Optional[list[str]] = None) -> int:
     node.create_subscription(Float64MultiArray, 'derivatives', on_output, OUTPUT_QOS, raw=True)
     result: dict[str, Any] = {'phases': [], 'error': None}
     publish_times = np.full(len(seq), math.nan)
-
-    def spin_until(deadline: float) -> None:
-        while (wait := deadline - time.perf_counter()) > 0:
-            executor.spin_once(timeout_sec=wait)
 
     def publish(i: int) -> None:
         odom, controls, imu = messages[i]
@@ -172,7 +155,7 @@ def main(argv: Optional[list[str]] = None) -> int:
                    and (not matcher.matching or node.count_publishers('derivatives') >= 1)):
             if time.perf_counter() - t0 > args.discovery_timeout:
                 result['error'] = 'node under test not discovered'
-                return _finish(args.out, result, 1)
+                return write_result(args.out, result, 1)
             spin_until(time.perf_counter() + 0.05)
         result['discovery_s'] = time.perf_counter() - t0
 
@@ -188,7 +171,7 @@ def main(argv: Optional[list[str]] = None) -> int:
         result['warmup'] = {'samples': i, 'seconds': time.perf_counter() - t0}
         if streak < WARMUP_MATCHED:
             result['error'] = f'node under test did not answer within {args.warmup_timeout} s'
-            return _finish(args.out, result, 1)
+            return write_result(args.out, result, 1)
 
         for rate, count in phases:
             start, stop = i, min(len(seq), i + count)
@@ -219,16 +202,9 @@ def main(argv: Optional[list[str]] = None) -> int:
             result['phases'].append(asdict(phase))
             i = stop
             spin_until(time.perf_counter() + 0.2)
-        return _finish(args.out, result, 0)
+        return write_result(args.out, result, 0)
     finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
-
-
-def _finish(out: Path, result: dict[str, Any], status: int) -> int:
-    out.write_text(json.dumps(result, indent=1))
-    return status
+        graph.close()
 
 
 if __name__ == '__main__':

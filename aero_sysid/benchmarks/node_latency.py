@@ -95,7 +95,7 @@ def estimator_work(vehicle: Vehicle, config: SamplerConfig, model: AeroModel,
     """
     from aero_sysid.cdr import diagnostic_status
     from aero_sysid.estimation import Estimator
-    from aero_sysid.nodes.message_types import array_serialiser
+    from aero_sysid.bagio import array_serialiser
 
     messages = serialised_messages(synthetic_flight(n, SEQUENCE_RATE_HZ))
     derivatives = array_serialiser(model.output_names, model.input_names)

@@ -57,7 +57,7 @@ def main(args: Optional[list[str]] = None) -> int:
     from std_msgs.msg import Float64MultiArray
 
     from aero_sysid.cdr import read_fields
-    from aero_sysid.nodes.message_types import array_serialiser
+    from aero_sysid.bagio import array_serialiser
     from aero_sysid.nodes.qos import OUTPUT_QOS, STATE_QOS
     from aero_sysid.nodes.startup import run_node
     from aero_sysid.nodes.state_input import STATE_TYPES

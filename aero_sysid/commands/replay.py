@@ -16,10 +16,9 @@ stamp; it is written atomically, so a failure leaves no output.
 import argparse
 import itertools
 from pathlib import Path
-from typing import Any, Collection, Mapping
+from typing import Collection, Mapping
 
-from aero_sysid.arrays import ArraySerialiser, rosbags_types
-from aero_sysid.bagio import BagWriter, read_messages, STORAGES, TYPESTORE
+from aero_sysid.bagio import array_serialiser, BagWriter, read_messages, STORAGES
 from aero_sysid.cdr import diagnostic_status
 from aero_sysid.checkpoint import load_model
 from aero_sysid.errors import BagError
@@ -68,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     messages = read_messages(args.bag, topics=choose, serialised=True)
     chunks = bag_samples(args.bag, sampler, messages, kinds)
     first = next(chunks, [])        # the bag is open and its topics checked before writing
-    output = _Output(model, estimator)
+    output = _Output(model)
     written = invalid = 0
     with BagWriter(args.out, args.storage, overwrite=args.overwrite) as writer:
         for samples in itertools.chain([first], chunks):
@@ -87,15 +86,9 @@ def run(args: argparse.Namespace) -> int:
 class _Output:
     """Writes one estimate as the node publishes it: the arrays serialised from a template."""
 
-    def __init__(self, model: AeroModel, estimator: Estimator) -> None:
-        types = rosbags_types(TYPESTORE)
-        rows, cols = model.output_names, model.input_names
-
-        def serialise(msg: Any) -> bytes:
-            return bytes(TYPESTORE.serialize_cdr(msg, ARRAY_TYPE))
-
-        self._coefficients = ArraySerialiser(rows, None, types, serialise)
-        self._derivatives = ArraySerialiser(rows, cols, types, serialise)
+    def __init__(self, model: AeroModel) -> None:
+        self._coefficients = array_serialiser(model.output_names)
+        self._derivatives = array_serialiser(model.output_names, model.input_names)
 
     def write(self, writer: BagWriter, estimate: Estimate) -> None:
         t_ns = estimate.stamp_ns

@@ -43,7 +43,7 @@ from aero_sysid.estimation import Estimate, Estimator
 from aero_sysid.health import ERROR, Health, Rates, STALE, Status, summarise
 from aero_sysid.model import AeroModel
 from aero_sysid.nodes.diagnostics import DiagnosticsPublisher
-from aero_sysid.nodes.message_types import array_serialiser
+from aero_sysid.bagio import array_serialiser
 from aero_sysid.nodes.parameters import (NodeParameters, ParameterSpec, SAMPLER_SPECS,
                                          sampler_config_from, VEHICLE_SPECS, vehicle_from)
 from aero_sysid.nodes.qos import MODEL_QOS, OUTPUT_QOS

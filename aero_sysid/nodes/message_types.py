@@ -1,18 +1,15 @@
-"""rclpy message classes from type names, rosbags ↔ rclpy conversion, labelled-array bytes.
+"""rclpy message classes from type names, and rosbags ↔ rclpy message conversion.
 
 A type name is the rosbag2 form ``pkg/msg/Name``; the class is imported from the ROS 2 Python
 package ``pkg.msg``. Conversion goes through CDR bytes, which both libraries read and write.
-:func:`array_serialiser` gives the CDR bytes of labelled arrays, which a publisher sends as
-they are (rosbags writes the exact bytes; rclpy's ``serialize_message`` may pad the end).
 """
 
 import importlib
 import re
-from typing import Any, Optional
+from typing import Any
 
 from rclpy.serialization import deserialize_message, serialize_message
 
-from aero_sysid.arrays import ArraySerialiser, rosbags_types
 from aero_sysid.bagio import TYPESTORE
 from aero_sysid.errors import AeroSysidError
 
@@ -65,13 +62,3 @@ def to_rclpy(msg: Any) -> Any:
 def from_rclpy(msg: Any) -> Any:
     """Convert an rclpy message to the equivalent rosbags typestore message."""
     return TYPESTORE.deserialize_cdr(serialize_message(msg), type_name(type(msg)))
-
-
-def array_serialiser(rows: tuple[str, ...], cols: Optional[tuple[str, ...]] = None
-                     ) -> ArraySerialiser:
-    """CDR writer of the labelled Float64MultiArrays with these labels (1-D without ``cols``)."""
-    return ArraySerialiser(rows, cols, rosbags_types(TYPESTORE), _serialise_array)
-
-
-def _serialise_array(msg: Any) -> bytes:
-    return bytes(TYPESTORE.serialize_cdr(msg, 'std_msgs/msg/Float64MultiArray'))
