@@ -117,7 +117,7 @@ def summarise(name: str, *, counters: Mapping[str, int], new_faults: Mapping[str
     return statuses
 
 
-# Rejection reasons about a message's stamp (see aero_sysid.records), reported per topic.
+# Rejection reasons about a message's stamp (see aero_sysid.messages.records), reported per topic.
 STAMP_REASONS = ('zero_stamp', 'bad_stamp', 'out_of_order', 'duplicate', 'future', 'time_jump')
 
 

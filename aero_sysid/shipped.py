@@ -24,8 +24,7 @@ def shipped_path(relative: str) -> Path:
     if candidate.exists():
         return candidate
     try:
-        from ament_index_python.packages import (get_package_share_directory,
-                                                 PackageNotFoundError)
+        from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
     except ImportError:
         raise ConfigError(f'{relative}: not in the source tree {SOURCE_ROOT} and '
                           'ament_index_python is not importable to find the install') from None

@@ -36,8 +36,8 @@ def vehicle_file() -> Path:
 @pytest.fixture
 def context():
     """A private rclpy context for in-process node tests, shut down afterwards."""
-    from rclpy.context import Context
     import rclpy
+    from rclpy.context import Context
 
     ctx = Context()
     rclpy.init(context=ctx)

@@ -11,10 +11,10 @@ from typing import Sequence
 
 import numpy as np
 
-from aero_sysid import kinematics
-from aero_sysid.bagio import TYPESTORE
-from aero_sysid.frames import frd_to_flu
-from aero_sysid.vehicle import Vehicle
+from aero_sysid.messages.bagio import TYPESTORE
+from aero_sysid.messages.frames import frd_to_flu
+from aero_sysid.sampling import kinematics
+from aero_sysid.sampling.vehicle import Vehicle
 
 T = TYPESTORE.types
 NS = 1_000_000_000

@@ -9,9 +9,9 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from aero_sysid.envelope import Envelope
-from aero_sysid.model import AeroModel, ModelConfig, Standardiser
-from aero_sysid.network import EnsembleMLP
+from aero_sysid.identification.envelope import Envelope
+from aero_sysid.identification.model import AeroModel, ModelConfig, Standardiser
+from aero_sysid.identification.network import EnsembleMLP
 
 INPUTS = ('alpha', 'q_hat', 'airspeed', 'elevator', 'throttle')
 OUTPUTS = ('CL', 'CD', 'Cm')

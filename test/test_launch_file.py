@@ -9,6 +9,7 @@ import re
 import xml.etree.ElementTree as ET
 
 import pytest
+
 from ros_helpers import colcon_build, REPO
 
 LAUNCH = REPO / 'launch' / 'aero_sysid.launch.xml'

@@ -10,14 +10,14 @@ import os
 from pathlib import Path
 
 from ament_index_python.packages import get_package_prefix
-from model_factories import fitted_model
 import numpy as np
 import pytest
-from ros_helpers import (colcon_build, GraphProbe, installed_env, interrupt, start, unique,
-                         wait_for)
 
-from aero_sysid.checkpoint import save_model
-from aero_sysid.samples import DEFAULT_COEFFICIENTS, DEFAULT_INPUTS
+from aero_sysid.identification.checkpoint import save_model
+from aero_sysid.sampling.samples import DEFAULT_COEFFICIENTS, DEFAULT_INPUTS
+
+from model_factories import fitted_model
+from ros_helpers import colcon_build, GraphProbe, installed_env, interrupt, start, unique, wait_for
 
 pytestmark = pytest.mark.ros
 

@@ -1,14 +1,14 @@
 """Figures 1 and 2: derivative evaluation of the identification network, four ways.
 
-The project's forward-mode pass (:class:`~aero_sysid.forward_mode.ForwardModeNetwork`) against
-``torch.func.jacfwd``, ``torch.autograd.functional.jacobian`` and central finite differences,
-all on the same weights; batches also with the network's float32 option (its error against
-float64 is reported beside it). The torch alternatives run :func:`torch_network`, the network
-rebuilt from the same :class:`~aero_sysid.forward_mode.DenseLayers` in float64; finite
-differences use the numpy forward pass (all 2·n_in perturbed inputs in one call). Every
-alternative takes and returns numpy arrays, as the estimator does, so conversions are part of
-its cost. Each method's Jacobian is compared with the forward-mode one so a fast wrong answer
-cannot pass.
+The project's forward-mode pass
+(:class:`~aero_sysid.identification.forward_mode.ForwardModeNetwork`) against
+``torch.func.jacfwd``, ``torch.autograd.functional.jacobian`` and central finite differences, all
+on the same weights; batches also with the network's float32 option (its error against float64 is
+reported beside it). The torch alternatives run :func:`torch_network`, the network rebuilt from the
+same :class:`~aero_sysid.identification.forward_mode.DenseLayers` in float64; finite differences
+use the numpy forward pass (all 2·n_in perturbed inputs in one call). Every alternative takes and
+returns numpy arrays, as the estimator does, so conversions are part of its cost. Each method's
+Jacobian is compared with the forward-mode one so a fast wrong answer cannot pass.
 """
 
 from dataclasses import dataclass
@@ -18,8 +18,8 @@ import numpy as np
 import torch
 
 from aero_sysid.benchmarks.timing import time_call
-from aero_sysid.forward_mode import DenseLayers, ForwardModeNetwork
-from aero_sysid.network import ACTIVATIONS as TORCH_ACTIVATIONS
+from aero_sysid.identification.forward_mode import DenseLayers, ForwardModeNetwork
+from aero_sysid.identification.network import ACTIVATIONS as TORCH_ACTIVATIONS
 
 SINGLE_METHODS = ('forward_mode', 'jacfwd', 'autograd', 'finite_diff')
 BATCH_METHODS = ('forward_mode', 'forward_mode_float32', 'vmap_jacfwd')
@@ -31,7 +31,7 @@ def torch_network(layers: DenseLayers) -> Callable[[torch.Tensor], torch.Tensor]
     """The network of ``layers`` as a torch function of one input (n_in,) → outputs (n_out,).
 
     Written for one sample so ``torch.func.vmap`` batches it; float64 and the activations of
-    :mod:`aero_sysid.network`, like the numpy pass.
+    :mod:`aero_sysid.identification.network`, like the numpy pass.
     """
     def t(a: np.ndarray) -> torch.Tensor:
         return torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float64)
@@ -115,10 +115,11 @@ def measure(layers: DenseLayers, points: np.ndarray, *, batch_size: int = 1000,
             ) -> EvaluationResult:
     """Time every method at ``points`` (M, n_in), model inputs in physical units.
 
-    Single-sample timings cycle through the points; the batch timings use ``batch_size`` rows
-    (the points repeated as needed). ``reference``: the model's own torch function (e.g.
-    :meth:`~aero_sysid.model.AeroModel.torch_function`), to check that :func:`torch_network`
-    rebuilt the same function. Call with ``torch.set_num_threads(1)`` for one-core figures.
+    Single-sample timings cycle through the points; the batch timings use ``batch_size`` rows (the
+    points repeated as needed). ``reference``: the model's own torch function (e.g.
+    :meth:`~aero_sysid.identification.model.AeroModel.torch_function`), to check that
+    :func:`torch_network` rebuilt the same function. Call with ``torch.set_num_threads(1)`` for
+    one-core figures.
     """
     net = ForwardModeNetwork(layers)
     rebuild_error = float('nan')

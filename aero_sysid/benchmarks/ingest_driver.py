@@ -22,7 +22,7 @@ from typing import Any, Optional
 import numpy as np
 
 from aero_sysid.benchmarks.driver_graph import DriverGraph, parse_phases, write_result
-from aero_sysid.sample_arrays import sample_array
+from aero_sysid.messages.sample_arrays import sample_array
 
 SETTLE_TIMEOUT_S = 8.0
 UPDATE_RATE_KEY = 'rate/updates (Hz)'    # trainer diagnostics: training updates per second
@@ -48,7 +48,7 @@ def main(argv: Optional[list[str]] = None) -> int:
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
-    from aero_sysid.arrays import encode, rclpy_types
+    from aero_sysid.messages.arrays import encode, rclpy_types
     from aero_sysid.nodes.qos import MODEL_QOS, SAMPLES_QOS
 
     with np.load(args.samples) as data:

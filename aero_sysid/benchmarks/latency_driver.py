@@ -30,8 +30,7 @@ from typing import Any, Optional
 import numpy as np
 
 from aero_sysid.benchmarks.driver_graph import DriverGraph, parse_phases, write_result
-from aero_sysid.benchmarks.state_sequence import (MESSAGE_KINDS, serialised_messages,
-                                                  StateSequence)
+from aero_sysid.benchmarks.state_sequence import MESSAGE_KINDS, serialised_messages, StateSequence
 
 MATCH_WINDOW = 512      # an output is matched among the last this many published samples
 MATCH_TOLERANCE = 1e-9  # largest |received - expected| relative to the output's size

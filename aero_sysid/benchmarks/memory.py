@@ -14,8 +14,13 @@ import time
 from typing import Mapping
 
 from aero_sysid.benchmarks.node_latency import ESTIMATOR_MODULE, run_driver, SEQUENCE_RATE_HZ
-from aero_sysid.benchmarks.processes import (ChildProcess, node_command, ros_environment,
-                                             KB_PER_MIB, write_node_parameters)
+from aero_sysid.benchmarks.processes import (
+    ChildProcess,
+    KB_PER_MIB,
+    node_command,
+    ros_environment,
+    write_node_parameters,
+)
 from aero_sysid.benchmarks.state_sequence import synthetic_flight
 
 NODE_MODULES = {

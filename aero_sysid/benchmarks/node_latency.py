@@ -15,15 +15,23 @@ from typing import Any, Callable, Mapping, Optional, Sequence
 
 import numpy as np
 
-from aero_sysid.benchmarks.processes import (ChildProcess, node_command, ros_environment,
-                                             write_node_parameters)
+from aero_sysid.benchmarks.processes import (
+    ChildProcess,
+    node_command,
+    ros_environment,
+    write_node_parameters,
+)
 from aero_sysid.benchmarks.relay_node import relay_array
-from aero_sysid.benchmarks.state_sequence import (MESSAGE_KINDS, serialised_messages,
-                                                  StateSequence, synthetic_flight)
+from aero_sysid.benchmarks.state_sequence import (
+    MESSAGE_KINDS,
+    serialised_messages,
+    StateSequence,
+    synthetic_flight,
+)
 from aero_sysid.errors import AeroSysidError
-from aero_sysid.model import AeroModel
-from aero_sysid.sampling import CoefficientSampler, SamplerConfig
-from aero_sysid.vehicle import Vehicle
+from aero_sysid.identification.model import AeroModel
+from aero_sysid.sampling.sampler import CoefficientSampler, SamplerConfig
+from aero_sysid.sampling.vehicle import Vehicle
 
 ESTIMATOR_MODULE = 'aero_sysid.nodes.estimator_node'
 RELAY_MODULE = 'aero_sysid.benchmarks.relay_node'
@@ -72,7 +80,7 @@ def estimator_outputs(seq: StateSequence, vehicle: Vehicle, config: SamplerConfi
     Computed with the core sampler and estimator from the bytes the driver publishes, as the
     node does; a sample the sampler does not emit gets a NaN row (it can never be matched).
     """
-    from aero_sysid.estimation import Estimator
+    from aero_sysid.estimation.estimator import Estimator
 
     sampler = CoefficientSampler(vehicle, config)
     estimator = Estimator(model, config.inputs)
@@ -93,9 +101,9 @@ def estimator_work(vehicle: Vehicle, config: SamplerConfig, model: AeroModel,
     Per sample, as the node does it: the CDR bytes of the three state messages through the
     sampler, the estimate, and the two output arrays and the status written as CDR bytes.
     """
-    from aero_sysid.cdr import diagnostic_status
-    from aero_sysid.estimation import Estimator
-    from aero_sysid.bagio import array_serialiser
+    from aero_sysid.estimation.estimator import Estimator
+    from aero_sysid.messages.bagio import array_serialiser
+    from aero_sysid.messages.cdr import diagnostic_status
 
     messages = serialised_messages(synthetic_flight(n, SEQUENCE_RATE_HZ))
     derivatives = array_serialiser(model.output_names, model.input_names)

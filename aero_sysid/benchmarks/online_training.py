@@ -20,7 +20,7 @@ import numpy as np
 
 from aero_sysid.benchmarks.node_latency import NodeUnavailable, SUSTAINED_FRACTION
 from aero_sysid.benchmarks.processes import ChildProcess, node_command, ros_environment
-from aero_sysid.samples import SampleSet
+from aero_sysid.sampling.samples import SampleSet
 
 TRAINER_MODULE = 'aero_sysid.nodes.trainer_node'
 DRIVER_MODULE = 'aero_sysid.benchmarks.ingest_driver'

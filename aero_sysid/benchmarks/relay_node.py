@@ -18,7 +18,7 @@ from typing import Optional
 
 import numpy as np
 
-from aero_sysid.arrays import LabelledArray
+from aero_sysid.messages.arrays import LabelledArray
 
 STATE_KINDS = ('imu', 'odom', 'controls')
 MAX_OPEN_STAMPS = 1000  # stamps waiting for their other messages before the oldest is dropped
@@ -56,12 +56,12 @@ def main(args: Optional[list[str]] = None) -> int:
     from rclpy.node import Node
     from std_msgs.msg import Float64MultiArray
 
-    from aero_sysid.cdr import read_fields
-    from aero_sysid.bagio import array_serialiser
+    from aero_sysid.messages.bagio import array_serialiser
+    from aero_sysid.messages.cdr import read_fields
+    from aero_sysid.messages.records import MESSAGE_TYPES
     from aero_sysid.nodes.qos import OUTPUT_QOS, STATE_QOS
     from aero_sysid.nodes.startup import run_node
     from aero_sysid.nodes.state_input import STATE_TYPES
-    from aero_sysid.records import MESSAGE_TYPES
 
     def make_node() -> Node:
         node = rclpy.create_node('relay')

@@ -15,8 +15,8 @@ import shutil
 import statistics
 import time
 
-from aero_sysid.bagio import bag_topics, open_bag, read_messages
-from aero_sysid.records import KINDS
+from aero_sysid.messages.bagio import bag_topics, open_bag, read_messages
+from aero_sysid.messages.records import KINDS
 
 
 @dataclass(frozen=True)

@@ -23,10 +23,10 @@ from typing import Callable, Optional, Sequence
 import numpy as np
 from rosbags.rosbag2 import Writer
 
-from aero_sysid.bagio import open_bag, TYPESTORE
-from aero_sysid.records import KINDS, NS_PER_S
-from aero_sysid.samples import SampleSet
-from aero_sysid.training import fit_model, TrainingConfig
+from aero_sysid.identification.training import fit_model, TrainingConfig
+from aero_sysid.messages.bagio import open_bag, TYPESTORE
+from aero_sysid.messages.records import KINDS, NS_PER_S
+from aero_sysid.sampling.samples import SampleSet
 
 CDR_LITTLE_ENDIAN = (0, 1)   # encapsulation bytes 0-1 of a little-endian CDR message
 STAMP_OFFSET = 4             # header.stamp (int32 sec, uint32 nanosec) follows the encapsulation

@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from aero_sysid import frames
-from aero_sysid.atmosphere import GRAVITY
-from aero_sysid.records import NS_PER_S
+from aero_sysid.messages import frames
+from aero_sysid.messages.records import NS_PER_S
+from aero_sysid.sampling.atmosphere import GRAVITY
 
 CONTROL_NAMES = ('elevator', 'aileron', 'rudder', 'throttle')
 MESSAGE_KINDS = ('odom', 'controls', 'imu')   # the messages of one sample, in publish order
@@ -100,7 +100,7 @@ def serialised_messages(seq: StateSequence) -> list[tuple[bytes, bytes, bytes]]:
 
     Odometry frames ``odom`` → ``base_link``; the IMU has no orientation (covariance[0] = -1).
     """
-    from aero_sysid.bagio import TYPESTORE
+    from aero_sysid.messages.bagio import TYPESTORE
 
     def serialise(msg: object) -> bytes:
         return bytes(TYPESTORE.serialize_cdr(msg, msg.__msgtype__))  # type: ignore[attr-defined]

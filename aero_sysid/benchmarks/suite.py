@@ -20,7 +20,7 @@ import numpy as np
 from aero_sysid.benchmarks import evaluation, node_latency, replay, scaling, training
 from aero_sysid.benchmarks.results import at_least, at_most, ratio, Report, Target, write_profile
 from aero_sysid.benchmarks.workload import prepare, Workload
-from aero_sysid.training import fit_model
+from aero_sysid.identification.training import fit_model
 
 Log = Callable[[str], None]
 REALTIME_RATE_HZ = 100.0      # the state rate real time refers to
@@ -270,7 +270,7 @@ def _online(w: Workload, opts: Options, work: Path) -> _Measured:
         f"published, median {res['model_interval_s']:.2g} s apart")
 
     def one_update() -> None:
-        from aero_sysid.training import IncrementalTrainer
+        from aero_sysid.identification.training import IncrementalTrainer
 
         trainer = IncrementalTrainer(w.training_config, w.training.input_names,
                                      w.training.coefficient_names)

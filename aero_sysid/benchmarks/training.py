@@ -18,11 +18,11 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from aero_sysid.baselines import OlsModel
 from aero_sysid.benchmarks.timing import time_call, time_once
-from aero_sysid.model import AeroModel
-from aero_sysid.samples import SampleSet
-from aero_sysid.training import fit_model, TrainingConfig
+from aero_sysid.identification.baselines import OlsModel
+from aero_sysid.identification.model import AeroModel
+from aero_sysid.identification.training import fit_model, TrainingConfig
+from aero_sysid.sampling.samples import SampleSet
 
 TARGET_NRMS = 0.08
 LEVEL_SLACK = 0.05          # relative: within 5% of the reference model's NRMS

@@ -15,12 +15,13 @@ from typing import Callable
 
 import numpy as np
 
-from aero_sysid.checkpoint import save_model
-from aero_sysid.model import AeroModel
-from aero_sysid.samples import SampleSet
-from aero_sysid.sampling import read_truth, sample_bag, SamplerConfig
-from aero_sysid.training import fit_model, TrainingConfig, TrainingReport
-from aero_sysid.vehicle import Vehicle
+from aero_sysid.identification.checkpoint import save_model
+from aero_sysid.identification.model import AeroModel
+from aero_sysid.identification.training import fit_model, TrainingConfig, TrainingReport
+from aero_sysid.sampling.sampler import sample_bag, SamplerConfig
+from aero_sysid.sampling.samples import SampleSet
+from aero_sysid.sampling.vehicle import Vehicle
+from aero_sysid.studies.truth import read_truth
 
 TRAINING_FLIGHT = 'baseline_noisy'
 VALIDATION_FLIGHT = 'validation_noisy'
@@ -54,8 +55,13 @@ class Workload:
 def node_configuration(vehicle_file: Path, node: str,
                        with_coefficients: bool) -> tuple[Vehicle, SamplerConfig]:
     """The vehicle and sampler settings the node called ``node`` reads from the parameter file."""
-    from aero_sysid.nodes.parameters import (parameter_file_values, SAMPLER_SPECS,
-                                             sampler_config_from, VEHICLE_SPECS, vehicle_from)
+    from aero_sysid.nodes.parameters import (
+        parameter_file_values,
+        sampler_config_from,
+        SAMPLER_SPECS,
+        vehicle_from,
+        VEHICLE_SPECS,
+    )
 
     values = parameter_file_values(vehicle_file, node, VEHICLE_SPECS + SAMPLER_SPECS)
     return vehicle_from(values), sampler_config_from(values, with_coefficients=with_coefficients)

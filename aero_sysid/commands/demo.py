@@ -26,21 +26,34 @@ from typing import Any, Iterator
 import numpy as np
 
 from aero_sysid.atomic_file import atomic_write_text
-from aero_sysid.bagio import read_messages
-from aero_sysid.checkpoint import save_model
-from aero_sysid.closed_loop import (model_derivatives, pitch_hook, plot_doublet,
-                                    short_period_mode, simulator_actuator, truth_derivatives)
 from aero_sysid.commands import lift_curve as lift_curve_command
 from aero_sysid.commands import replay as replay_command
 from aero_sysid.commands.rpv_study import run_study
+from aero_sysid.control.pitch_control import PitchControlConfig, PitchController
 from aero_sysid.errors import AeroSysidError, ConfigError
-from aero_sysid.model import AeroModel
-from aero_sysid.pitch_control import PitchControlConfig, PitchController
-from aero_sysid.rpv_study import DEFAULT, Evaluation, format_table, QUICK, stall_ratios, VARIANTS
-from aero_sysid.sampling import read_truth
+from aero_sysid.identification.checkpoint import save_model
+from aero_sysid.identification.model import AeroModel
+from aero_sysid.messages.bagio import read_messages
+from aero_sysid.sampling.vehicle import load_vehicle, Vehicle
 from aero_sysid.shipped import shipped_path
 from aero_sysid.sim.flight import FlightRecord, simulate
-from aero_sysid.vehicle import load_vehicle, Vehicle
+from aero_sysid.studies.closed_loop import (
+    model_derivatives,
+    pitch_hook,
+    plot_doublet,
+    short_period_mode,
+    simulator_actuator,
+    truth_derivatives,
+)
+from aero_sysid.studies.rpv_study import (
+    DEFAULT,
+    Evaluation,
+    format_table,
+    QUICK,
+    stall_ratios,
+    VARIANTS,
+)
+from aero_sysid.studies.truth import read_truth
 
 STAGES = ('lift curve', 'RPV study', 'replay', 'closed loop')
 REPLAY_BAG = 'validation_noisy'

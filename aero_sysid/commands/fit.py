@@ -10,14 +10,19 @@ import argparse
 from dataclasses import replace
 from pathlib import Path
 
-from aero_sysid.checkpoint import save_model
 from aero_sysid.errors import ConfigError
-from aero_sysid.nodes.parameters import (parameter_file_values, SAMPLER_SPECS,
-                                         sampler_config_from, VEHICLE_SPECS, vehicle_from)
-from aero_sysid.nodes.training_parameters import TRAINING_SPECS, training_config_from
-from aero_sysid.samples import SampleSet
-from aero_sysid.sampling import sample_bag
-from aero_sysid.training import fit_model, TrainingConfig
+from aero_sysid.identification.checkpoint import save_model
+from aero_sysid.identification.training import fit_model, TrainingConfig
+from aero_sysid.nodes.parameters import (
+    parameter_file_values,
+    sampler_config_from,
+    SAMPLER_SPECS,
+    vehicle_from,
+    VEHICLE_SPECS,
+)
+from aero_sysid.nodes.training_parameters import training_config_from, TRAINING_SPECS
+from aero_sysid.sampling.sampler import sample_bag
+from aero_sysid.sampling.samples import SampleSet
 
 # Option → TrainingConfig field.
 _OVERRIDES = {'hidden': 'hidden', 'ensemble': 'ensemble', 'epochs': 'max_epochs',

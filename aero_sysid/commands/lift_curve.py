@@ -13,8 +13,16 @@ from matplotlib.figure import Figure
 
 from aero_sysid.atomic_file import atomic_write_bytes, atomic_write_text
 from aero_sysid.errors import AeroSysidError, ConfigError
-from aero_sysid.lift_curve import (default_config, format_table, lift_coefficient, lift_slope,
-                                   LiftCurveResult, result_to_dict, run_lift_curve, STALL_DEG)
+from aero_sysid.studies.lift_curve import (
+    default_config,
+    format_table,
+    lift_coefficient,
+    lift_slope,
+    LiftCurveResult,
+    result_to_dict,
+    run_lift_curve,
+    STALL_DEG,
+)
 
 FIGURE_CL = 'lift_curve_cl.png'
 FIGURE_SLOPE = 'lift_curve_slope.png'

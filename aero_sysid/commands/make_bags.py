@@ -21,9 +21,9 @@ import numpy as np
 
 import aero_sysid
 from aero_sysid.errors import ConfigError
+from aero_sysid.sampling.vehicle import load_vehicle
 from aero_sysid.sim.bag_export import write_bag
 from aero_sysid.sim.scenarios import scenario, SCENARIOS
-from aero_sysid.vehicle import load_vehicle
 
 MANIFEST = 'MANIFEST.json'
 

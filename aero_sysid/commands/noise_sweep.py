@@ -12,11 +12,11 @@ from pathlib import Path
 from aero_sysid.atomic_file import atomic_write_text
 from aero_sysid.commands.rpv_study import config_to_dict
 from aero_sysid.errors import AeroSysidError, ConfigError
-from aero_sysid.noise_sweep import FACTORS, format_table, run_noise_sweep, series, to_dict
-from aero_sysid.rpv_study import DEFAULT, QUICK
+from aero_sysid.sampling.vehicle import load_vehicle
 from aero_sysid.shipped import shipped_path
-from aero_sysid.study_figures import noise_sweep
-from aero_sysid.vehicle import load_vehicle
+from aero_sysid.studies.noise_sweep import FACTORS, format_table, run_noise_sweep, series, to_dict
+from aero_sysid.studies.rpv_study import DEFAULT, QUICK
+from aero_sysid.studies.study_figures import noise_sweep
 
 FIGURE = 'noise_sweep.png'
 SUMMARY = 'noise_sweep.json'

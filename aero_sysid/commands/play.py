@@ -17,8 +17,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 
-from aero_sysid.bagio import bag_topics, read_messages, TYPESTORE
 from aero_sysid.errors import ConfigError
+from aero_sysid.messages.bagio import bag_topics, read_messages, TYPESTORE
 from aero_sysid.nodes.interrupt import StopRequest
 from aero_sysid.nodes.message_types import message_class
 

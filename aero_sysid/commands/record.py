@@ -2,7 +2,7 @@
 
 Like ``ros2 bag record`` for machines without the ros2 CLI. Each topic's type is discovered from
 the graph (a topic that appears later is picked up when it does); messages are received as raw
-CDR bytes and written with :class:`aero_sysid.bagio.BagWriter`, with the log time = the
+CDR bytes and written with :class:`aero_sysid.messages.bagio.BagWriter`, with the log time = the
 recorder's clock at reception (sim time with ``--use-sim-time``). The bag appears only when the
 recording ends (``--duration`` elapsed or Ctrl-C); it is finalised on Ctrl-C.
 """
@@ -17,9 +17,9 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from aero_sysid.bagio import BagWriter, STORAGES, TYPESTORE
 from aero_sysid.errors import ConfigError
 from aero_sysid.health import Health
+from aero_sysid.messages.bagio import BagWriter, STORAGES, TYPESTORE
 from aero_sysid.nodes.interrupt import StopRequest
 from aero_sysid.nodes.message_types import message_class, MessageTypeError
 

@@ -1,16 +1,16 @@
 """``aero-sysid replay BAG --vehicle FILE --model MODEL --out OUT_BAG``: the estimator, offline.
 
-Runs the estimator node's code over a recorded bag: the parameter file is read as the node
-called ``estimator`` would read it (``/**`` then its own section), the state messages go through
-the same :class:`~aero_sysid.sampling.CoefficientSampler` (inputs only) in log-time order and
-each sample through the same :class:`~aero_sysid.estimation.Estimator`, so the output carries
+Runs the estimator node's code over a recorded bag: the parameter file is read as the node called
+``estimator`` would read it (``/**`` then its own section), the state messages go through the same
+:class:`~aero_sysid.sampling.sampler.CoefficientSampler` (inputs only) in log-time order and each
+sample through the same :class:`~aero_sysid.estimation.estimator.Estimator`, so the output carries
 the numbers the live node would have published. For speed the messages are read from their CDR
-bytes and taken in chunks (:meth:`~aero_sysid.sampling.CoefficientSampler.add_many`, which gives
-the samples of adding them one by one) and the network is evaluated over each chunk's samples
-at once. Like the node, it does not flush the sampler at the end (a centred differentiator's
-last samples are never estimated live either). The output bag holds ``coefficients``,
-``derivatives`` and ``estimate_status`` per sample, with the log time = the state sample's
-stamp; it is written atomically, so a failure leaves no output.
+bytes and taken in chunks (:meth:`~aero_sysid.sampling.sampler.CoefficientSampler.add_many`, which
+gives the samples of adding them one by one) and the network is evaluated over each chunk's samples
+at once. Like the node, it does not flush the sampler at the end (a centred differentiator's last
+samples are never estimated live either). The output bag holds ``coefficients``, ``derivatives``
+and ``estimate_status`` per sample, with the log time = the state sample's stamp; it is written
+atomically, so a failure leaves no output.
 """
 
 import argparse
@@ -18,15 +18,20 @@ import itertools
 from pathlib import Path
 from typing import Collection, Mapping
 
-from aero_sysid.bagio import array_serialiser, BagWriter, read_messages, STORAGES
-from aero_sysid.cdr import diagnostic_status
-from aero_sysid.checkpoint import load_model
 from aero_sysid.errors import BagError
-from aero_sysid.estimation import Estimate, Estimator
-from aero_sysid.model import AeroModel
-from aero_sysid.nodes.parameters import (parameter_file_values, SAMPLER_SPECS,
-                                         sampler_config_from, VEHICLE_SPECS, vehicle_from)
-from aero_sysid.sampling import bag_samples, CoefficientSampler
+from aero_sysid.estimation.estimator import Estimate, Estimator
+from aero_sysid.identification.checkpoint import load_model
+from aero_sysid.identification.model import AeroModel
+from aero_sysid.messages.bagio import array_serialiser, BagWriter, read_messages, STORAGES
+from aero_sysid.messages.cdr import diagnostic_status
+from aero_sysid.nodes.parameters import (
+    parameter_file_values,
+    sampler_config_from,
+    SAMPLER_SPECS,
+    vehicle_from,
+    VEHICLE_SPECS,
+)
+from aero_sysid.sampling.sampler import bag_samples, CoefficientSampler
 
 NODE_NAME = 'estimator'
 ARRAY_TYPE = 'std_msgs/msg/Float64MultiArray'

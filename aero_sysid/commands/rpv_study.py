@@ -2,8 +2,8 @@
 
 Trains the network and OLS on each chosen variant's baseline flight and validates both on its
 validation flight against the simulator's truth; ``stall`` (included in ``all``) is the stall
-comparison of :func:`aero_sysid.rpv_study.run_stall`. Prints the table and writes the figures
-and ``rpv_study.json`` to ``--out``. ``--quick`` trains small networks for a fast look.
+comparison of :func:`aero_sysid.studies.rpv_study.run_stall`. Prints the table and writes the
+figures and ``rpv_study.json`` to ``--out``. ``--quick`` trains small networks for a fast look.
 """
 
 import argparse
@@ -14,11 +14,20 @@ from typing import Any, Sequence
 
 from aero_sysid.atomic_file import atomic_write_text
 from aero_sysid.errors import AeroSysidError, ConfigError
-from aero_sysid.rpv_study import (DEFAULT, format_table, QUICK, run_stall, run_variant,
-                                  stall_ratios, StudyConfig, StudyResult, VARIANTS)
+from aero_sysid.sampling.vehicle import load_vehicle, Vehicle
 from aero_sysid.shipped import shipped_path
-from aero_sysid.study_figures import study_figures
-from aero_sysid.vehicle import load_vehicle, Vehicle
+from aero_sysid.studies.rpv_study import (
+    DEFAULT,
+    format_table,
+    QUICK,
+    run_stall,
+    run_variant,
+    stall_ratios,
+    StudyConfig,
+    StudyResult,
+    VARIANTS,
+)
+from aero_sysid.studies.study_figures import study_figures
 
 CHOICES = VARIANTS + ('stall', 'all')
 SUMMARY = 'rpv_study.json'

@@ -2,12 +2,12 @@
 
 import argparse
 
-from aero_sysid.bagio import STORAGES
+from aero_sysid.messages.bagio import STORAGES
+from aero_sysid.sampling.vehicle import load_vehicle
 from aero_sysid.sim.bag_export import write_bag
 from aero_sysid.sim.excitation import MANOEUVRES
 from aero_sysid.sim.flight import simulate
 from aero_sysid.sim.turbulence import TURBULENCE_LEVELS
-from aero_sysid.vehicle import load_vehicle
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -5,7 +5,7 @@ Inputs: ``derivatives`` (std_msgs/Float64MultiArray, rows coefficients, columns 
 (diagnostic_msgs/DiagnosticStatus: ``values`` ``stamp`` and ``valid``), which stamps and flags
 the latest derivatives; the state topics ``imu`` and ``odom`` (and ``air_velocity`` when
 present), sampled onto the IMU stamps by a
-:class:`~aero_sysid.sampling.CoefficientSampler` for α, q and airspeed.
+:class:`~aero_sysid.sampling.sampler.CoefficientSampler` for α, q and airspeed.
 
 Output, one per state sample: ``control_command`` (sensor_msgs/JointState, ``header.stamp`` =
 the state sample's stamp, ``name`` = ['elevator'], ``position`` = [elevator increment, rad,
@@ -13,7 +13,7 @@ the state sample's stamp, ``name`` = ['elevator'], ``position`` = [elevator incr
 (scheduled / blending / fallback) and the reason for a fallback go to ``/diagnostics``.
 
 The gains are designed from the derivatives on every sample (see
-:mod:`aero_sysid.pitch_control`); without fresh, valid derivatives the node flies its fixed
+:mod:`aero_sysid.control.pitch_control`); without fresh, valid derivatives the node flies its fixed
 ``fallback.*`` gains. A derivatives message carries no stamp, so it is paired with the next
 ``estimate_status`` (the estimator publishes the status right after it); without the status
 topic each derivatives message is taken as valid at the latest state stamp.
@@ -30,18 +30,23 @@ from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from aero_sysid.arrays import decode, LabelledArray
+from aero_sysid.control.pitch_control import (
+    Actuator,
+    Gains,
+    PitchControlConfig,
+    PitchController,
+    SCHEDULED,
+)
 from aero_sysid.errors import InvalidMessage
 from aero_sysid.health import Health, OK, Rates, Status, summarise, WARN
+from aero_sysid.messages.arrays import decode, LabelledArray
 from aero_sysid.nodes.diagnostics import DiagnosticsPublisher
-from aero_sysid.nodes.parameters import (NodeParameters, ParameterSpec, VEHICLE_SPECS,
-                                         vehicle_from)
+from aero_sysid.nodes.parameters import NodeParameters, ParameterSpec, vehicle_from, VEHICLE_SPECS
 from aero_sysid.nodes.qos import OUTPUT_QOS, STATE_QOS
 from aero_sysid.nodes.startup import run_node
 from aero_sysid.nodes.state_input import StateInput
-from aero_sysid.pitch_control import (Actuator, Gains, PitchControlConfig, PitchController,
-                                      SCHEDULED)
-from aero_sysid.sampling import Sample, SamplerConfig
+from aero_sysid.sampling.sampler import SamplerConfig
+from aero_sysid.sampling.samples import Sample
 
 STALE_AFTER_S = 1.0
 # What the controller reads from each state sample; no differentiation, so no delay.

@@ -35,21 +35,27 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
-from aero_sysid import cdr
-from aero_sysid.arrays import ArraySerialiser
-from aero_sysid.checkpoint import load_model, model_from_bytes
 from aero_sysid.errors import CheckpointError, ConfigError
-from aero_sysid.estimation import Estimate, Estimator
+from aero_sysid.estimation.estimator import Estimate, Estimator
 from aero_sysid.health import ERROR, Health, Rates, STALE, Status, summarise
-from aero_sysid.model import AeroModel
+from aero_sysid.identification.checkpoint import load_model, model_from_bytes
+from aero_sysid.identification.model import AeroModel
+from aero_sysid.messages import cdr
+from aero_sysid.messages.arrays import ArraySerialiser
+from aero_sysid.messages.bagio import array_serialiser
 from aero_sysid.nodes.diagnostics import DiagnosticsPublisher
-from aero_sysid.bagio import array_serialiser
-from aero_sysid.nodes.parameters import (NodeParameters, ParameterSpec, SAMPLER_SPECS,
-                                         sampler_config_from, VEHICLE_SPECS, vehicle_from)
+from aero_sysid.nodes.parameters import (
+    NodeParameters,
+    ParameterSpec,
+    sampler_config_from,
+    SAMPLER_SPECS,
+    vehicle_from,
+    VEHICLE_SPECS,
+)
 from aero_sysid.nodes.qos import MODEL_QOS, OUTPUT_QOS
 from aero_sysid.nodes.startup import run_node
 from aero_sysid.nodes.state_input import StateInput
-from aero_sysid.sampling import Sample
+from aero_sysid.sampling.samples import Sample
 
 STALE_AFTER_S = 1.0
 ESTIMATOR_SPECS = (

@@ -10,9 +10,8 @@ from typing import Any
 
 from rclpy.serialization import deserialize_message, serialize_message
 
-from aero_sysid.bagio import TYPESTORE
 from aero_sysid.errors import AeroSysidError
-
+from aero_sysid.messages.bagio import TYPESTORE
 
 _PACKAGE = re.compile(r'[a-z][a-z0-9_]*')     # ROS package names (REP 144)
 _MESSAGE = re.compile(r'[A-Z][A-Za-z0-9]*')    # ROS message names

@@ -1,11 +1,11 @@
 """Declare and validate node parameters from one spec list.
 
 Each :class:`ParameterSpec` becomes a typed parameter with a ``ParameterDescriptor`` (description,
-range, read-only). Values are checked at start-up and on every ``set_parameters`` call, by the
-spec itself (range, choices) and by the node's group checks, which build the core objects
-(:class:`~aero_sysid.vehicle.Vehicle`, sampler and training configs) so their own validation is
-reused. A refusal names the parameter; at start-up it is a :class:`ConfigError`, which the node's
-``main`` logs as one line before exiting non-zero.
+range, read-only). Values are checked at start-up and on every ``set_parameters`` call, by the spec
+itself (range, choices) and by the node's group checks, which build the core objects
+(:class:`~aero_sysid.sampling.vehicle.Vehicle`, sampler and training configs) so their own
+validation is reused. A refusal names the parameter; at start-up it is a :class:`ConfigError`,
+which the node's ``main`` logs as one line before exiting non-zero.
 """
 
 from dataclasses import dataclass, fields
@@ -14,18 +14,25 @@ from pathlib import Path
 import re
 from typing import Any, Callable, Mapping, Optional, Sequence
 
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
-from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
-                              ParameterUninitializedException)
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.exceptions import (
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+    ParameterUninitializedException,
+)
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from aero_sysid.differentiation import MODES
 from aero_sysid.errors import ConfigError
-from aero_sysid.samples import ALL_COEFFICIENTS, CONTROL_INPUTS, KINEMATIC_INPUTS
-from aero_sysid.sampling import SamplerConfig
-from aero_sysid.vehicle import read_parameter_document, Vehicle
+from aero_sysid.sampling.differentiation import MODES
+from aero_sysid.sampling.sampler import SamplerConfig
+from aero_sysid.sampling.samples import ALL_COEFFICIENTS, CONTROL_INPUTS, KINEMATIC_INPUTS
+from aero_sysid.sampling.vehicle import read_parameter_document, Vehicle
 
 _TYPE_WORDS = {
     Parameter.Type.BOOL: 'a bool', Parameter.Type.INTEGER: 'an integer',

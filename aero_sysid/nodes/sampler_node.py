@@ -1,9 +1,9 @@
 """The ``sampler`` node: vehicle state topics in, coefficient samples out on ``samples``.
 
-Each sample is a 1-D labelled Float64MultiArray (:mod:`aero_sysid.sample_arrays`): stamp (s),
-the model inputs, then the measured coefficients. Parameters: ``vehicle.*`` and ``sampler.*``
-(see :mod:`aero_sysid.nodes.parameters`); the ``sampler.max_*``/``min_*`` limits may be changed
-at run time (the sampler restarts).
+Each sample is a 1-D labelled Float64MultiArray (:mod:`aero_sysid.messages.sample_arrays`): stamp
+(s), the model inputs, then the measured coefficients. Parameters: ``vehicle.*`` and ``sampler.*``
+(see :mod:`aero_sysid.nodes.parameters`); the ``sampler.max_*``/``min_*`` limits may be changed at
+run time (the sampler restarts).
 """
 
 from typing import Any, Optional
@@ -11,16 +11,21 @@ from typing import Any, Optional
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
-from aero_sysid.arrays import encode, rclpy_types
 from aero_sysid.health import Health, Rates, Status, summarise
+from aero_sysid.messages.arrays import encode, rclpy_types
+from aero_sysid.messages.sample_arrays import sample_array
 from aero_sysid.nodes.diagnostics import DiagnosticsPublisher
-from aero_sysid.nodes.parameters import (NodeParameters, SAMPLER_SPECS, sampler_config_from,
-                                         VEHICLE_SPECS, vehicle_from)
+from aero_sysid.nodes.parameters import (
+    NodeParameters,
+    sampler_config_from,
+    SAMPLER_SPECS,
+    vehicle_from,
+    VEHICLE_SPECS,
+)
 from aero_sysid.nodes.qos import SAMPLES_QOS
 from aero_sysid.nodes.startup import run_node
 from aero_sysid.nodes.state_input import StateInput
-from aero_sysid.sample_arrays import sample_array
-from aero_sysid.sampling import Sample
+from aero_sysid.sampling.samples import Sample
 
 STALE_AFTER_S = 1.0
 

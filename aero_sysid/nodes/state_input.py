@@ -2,12 +2,12 @@
 
 Subscribes to ``imu``, ``odom``, ``controls``, ``air_velocity`` and ``thrust`` (best effort, see
 :mod:`aero_sysid.nodes.qos`), feeds every message to one
-:class:`~aero_sysid.sampling.CoefficientSampler` and hands the samples it completes to the node.
-Messages are taken as their CDR bytes (``raw=True``) and the sampler reads only the fields it
+:class:`~aero_sysid.sampling.sampler.CoefficientSampler` and hands the samples it completes to the
+node. Messages are taken as their CDR bytes (``raw=True``) and the sampler reads only the fields it
 needs from them, several times cheaper than rclpy building the whole message (an Odometry is two
-36-element covariances and a dozen nested objects). Every Jazzy RMW sends plain CDR; a payload
-that is not (or is cut short) is rejected by the sampler as 'malformed', like any bad message.
-A backward clock jump (a looped bag with ``use_sim_time``) resets the sampler. Faults the sampler
+36-element covariances and a dozen nested objects). Every Jazzy RMW sends plain CDR; a payload that
+is not (or is cut short) is rejected by the sampler as 'malformed', like any bad message. A
+backward clock jump (a looped bag with ``use_sim_time``) resets the sampler. Faults the sampler
 counts become rate-limited warnings through :class:`~aero_sysid.health.Health`; stamp rejections
 per topic and each topic's stamp delay feed a :class:`~aero_sysid.health.StampMonitor`, and the
 arrival of usable messages a :class:`~aero_sysid.health.SourceWatch` (which topics went silent).
@@ -26,10 +26,11 @@ from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 
 from aero_sysid.health import Health, SourceWatch, STAMP_REASONS, StampMonitor, Status
+from aero_sysid.messages.records import NS_PER_S
 from aero_sysid.nodes.qos import STATE_QOS
-from aero_sysid.records import NS_PER_S
-from aero_sysid.sampling import CoefficientSampler, Sample, SamplerConfig
-from aero_sysid.vehicle import Vehicle
+from aero_sysid.sampling.sampler import CoefficientSampler, SamplerConfig
+from aero_sysid.sampling.samples import Sample
+from aero_sysid.sampling.vehicle import Vehicle
 
 STATE_TYPES = {'imu': Imu, 'odom': Odometry, 'controls': JointState,
                'air_velocity': Vector3Stamped, 'thrust': WrenchStamped}

@@ -1,14 +1,14 @@
 """The ``trainer`` node: ``samples`` in, each improved model out on the latched ``model`` topic.
 
-Samples (see :mod:`aero_sysid.sample_arrays`) are queued by the subscription and handed to an
-:class:`~aero_sysid.training.IncrementalTrainer` on a timer every ``update_period`` s, which
-also retrains for at most ``time_budget`` s once ``min_samples`` are buffered — never inside the
-subscription callback. The queue holds at most ``buffer_size`` samples (when updates cannot keep
-up, the oldest are dropped and counted 'queue_overflow'). A new model version is published as
-the checkpoint bytes (std_msgs/UInt8MultiArray, :func:`~aero_sysid.checkpoint.model_to_bytes`)
-on ``model`` (transient local, depth 1: a late estimator gets the current one) and, when
-``checkpoint`` is set, written there atomically. With ``resume`` the trainer starts from that
-checkpoint.
+Samples (see :mod:`aero_sysid.messages.sample_arrays`) are queued by the subscription and handed to
+an :class:`~aero_sysid.identification.training.IncrementalTrainer` on a timer every
+``update_period`` s, which also retrains for at most ``time_budget`` s once ``min_samples`` are
+buffered — never inside the subscription callback. The queue holds at most ``buffer_size`` samples
+(when updates cannot keep up, the oldest are dropped and counted 'queue_overflow'). A new model
+version is published as the checkpoint bytes (std_msgs/UInt8MultiArray,
+:func:`~aero_sysid.identification.checkpoint.model_to_bytes`) on ``model`` (transient local, depth
+1: a late estimator gets the current one) and, when ``checkpoint`` is set, written there
+atomically. With ``resume`` the trainer starts from that checkpoint.
 """
 
 from collections import Counter, deque
@@ -19,19 +19,19 @@ from typing import Any, Optional
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
-from aero_sysid.arrays import decode
-from aero_sysid.checkpoint import load_model, model_to_bytes, save_model
 from aero_sysid.errors import CheckpointError, ConfigError, InvalidMessage
 from aero_sysid.health import Health, Rates, Status, summarise
-from aero_sysid.model import AeroModel
+from aero_sysid.identification.checkpoint import load_model, model_to_bytes, save_model
+from aero_sysid.identification.model import AeroModel
+from aero_sysid.identification.training import IncrementalTrainer
+from aero_sysid.messages.arrays import decode
+from aero_sysid.messages.sample_arrays import sample_from_array
 from aero_sysid.nodes.diagnostics import DiagnosticsPublisher
 from aero_sysid.nodes.parameters import NodeParameters, ParameterSpec, SAMPLER_SPECS
 from aero_sysid.nodes.qos import MODEL_QOS, SAMPLES_QOS
 from aero_sysid.nodes.startup import run_node
-from aero_sysid.nodes.training_parameters import TRAINING_SPECS, training_config_from
-from aero_sysid.sample_arrays import sample_from_array
-from aero_sysid.samples import SampleSet
-from aero_sysid.training import IncrementalTrainer
+from aero_sysid.nodes.training_parameters import training_config_from, TRAINING_SPECS
+from aero_sysid.sampling.samples import SampleSet
 
 STALE_AFTER_S = 5.0
 _NAMES = {s.name: s for s in SAMPLER_SPECS}

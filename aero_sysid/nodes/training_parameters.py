@@ -6,9 +6,9 @@ so torch), which the sampler and estimator nodes do not need.
 
 from typing import Any, Mapping
 
-from aero_sysid.network import ACTIVATIONS
+from aero_sysid.identification.network import ACTIVATIONS
+from aero_sysid.identification.training import LOSSES, TrainingConfig
 from aero_sysid.nodes.parameters import ParameterSpec
-from aero_sysid.training import LOSSES, TrainingConfig
 
 _DEFAULT_TRAINING = TrainingConfig()
 # Architecture and seed are fixed for a trainer's life (a checkpoint must match them); the

@@ -12,7 +12,7 @@ from typing import Sequence
 
 import numpy as np
 
-from aero_sysid.samples import CONTROL_INPUTS
+from aero_sysid.sampling.samples import CONTROL_INPUTS
 
 CONTROL_NAMES = CONTROL_INPUTS
 

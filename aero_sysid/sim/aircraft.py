@@ -24,12 +24,12 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
-from aero_sysid.atmosphere import GRAVITY
+from aero_sysid.sampling.atmosphere import GRAVITY
+from aero_sysid.sampling.vehicle import Vehicle
 from aero_sysid.sim.actuators import Actuators
 from aero_sysid.sim.aerodynamics import ALPHA_DOT_HAT, RpvAerodynamics
 from aero_sysid.sim.propulsion import Propulsion
 from aero_sysid.sim.rigid_body import cross, MassProperties, rigid_body_rates, rotation, to_body
-from aero_sysid.vehicle import Vehicle
 
 POSITION = slice(0, 3)
 VELOCITY = slice(3, 6)

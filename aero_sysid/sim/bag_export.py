@@ -15,8 +15,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from aero_sysid.arrays import encode, LabelledArray, rosbags_types
-from aero_sysid.bagio import BagWriter, TYPESTORE
+from aero_sysid.messages.arrays import encode, LabelledArray, rosbags_types
+from aero_sysid.messages.bagio import BagWriter, TYPESTORE
 from aero_sysid.sim.actuators import CONTROL_NAMES
 from aero_sysid.sim.aerodynamics import COEFFICIENT_NAMES, INPUT_NAMES
 from aero_sysid.sim.flight import FlightRecord
@@ -124,7 +124,7 @@ def _builders(record: FlightRecord) -> dict[str, tuple[np.ndarray, Callable[[int
 def write_bag(record: FlightRecord, out: 'str | Path', *, storage: str = 'mcap',
               overwrite: bool = False, compression: str = 'none',
               start_ns: int = START_TIME_NS) -> Path:
-    """Write ``record`` as a rosbag2 at ``out`` (atomic; see :class:`~aero_sysid.bagio.BagWriter`).
+    """Write ``record`` as a rosbag2 at ``out``, atomically (see ``messages.bagio.BagWriter``).
 
     ``start_ns`` is the absolute stamp of the flight's t = 0. Returns the bag path. Raises
     BagError if ``out`` exists (without ``overwrite``) or cannot be written.

@@ -15,19 +15,26 @@ from typing import Callable, Mapping, Optional, Sequence, Union
 
 import numpy as np
 
-from aero_sysid import frames
 from aero_sysid.errors import ConfigError
+from aero_sysid.messages import frames
+from aero_sysid.sampling.vehicle import Vehicle
 from aero_sysid.sim import sensors
 from aero_sysid.sim.actuators import CONTROL_NAMES
 from aero_sysid.sim.aerodynamics import AIRSPEED, ALPHA, BETA, COEFFICIENT_NAMES, INPUT_NAMES
-from aero_sysid.sim.aircraft import (Aircraft, ANGULAR_VELOCITY, CONTROL_POSITION, Loads,
-                                     POSITION, QUATERNION, VELOCITY)
+from aero_sysid.sim.aircraft import (
+    Aircraft,
+    ANGULAR_VELOCITY,
+    CONTROL_POSITION,
+    Loads,
+    POSITION,
+    QUATERNION,
+    VELOCITY,
+)
 from aero_sysid.sim.excitation import Manoeuvre, parse_manoeuvre, Schedule
 from aero_sysid.sim.rigid_body import rk4_step
 from aero_sysid.sim.sensors import NoiseLevels, SensorErrors, Stream
 from aero_sysid.sim.trim import trim, TrimPoint
 from aero_sysid.sim.turbulence import DrydenTurbulence, TURBULENCE_LEVELS
-from aero_sysid.vehicle import Vehicle
 
 STEP = sensors.STEP_NS * 1e-9   # s, integration step; every stream is sampled on this grid
 

@@ -7,7 +7,7 @@ so more thrust pitches the nose up: moment about the CG ``M = r × F = (0, offse
 
 from dataclasses import dataclass
 
-from aero_sysid.atmosphere import SEA_LEVEL_DENSITY
+from aero_sysid.sampling.atmosphere import SEA_LEVEL_DENSITY
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,7 @@ Aerospace axes: body FRD, world NED. The attitude is the unit quaternion ``(x, y
 rotation body → NED (``v_ned = R v_body``), so ``q̇ = ½ q ⊗ (ω, 0)``. The equations are written on
 plain floats: the integrator calls them tens of thousands of times per flight, one state at a
 time, where numpy's per-call overhead would dominate. Batched quaternion maths for recorded
-data is in :mod:`aero_sysid.frames`.
+data is in :mod:`aero_sysid.messages.frames`.
 """
 
 from dataclasses import dataclass
@@ -12,8 +12,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from aero_sysid.atmosphere import GRAVITY
-from aero_sysid.vehicle import Vehicle
+from aero_sysid.sampling.atmosphere import GRAVITY
+from aero_sysid.sampling.vehicle import Vehicle
 
 Vec3 = tuple[float, float, float]
 
@@ -30,7 +30,7 @@ class MassProperties:
 
     @classmethod
     def of(cls, vehicle: Vehicle) -> 'MassProperties':
-        """The mass properties of a :class:`~aero_sysid.vehicle.Vehicle`."""
+        """The mass properties of a :class:`~aero_sysid.sampling.vehicle.Vehicle`."""
         return cls(vehicle.mass, vehicle.ixx, vehicle.iyy, vehicle.izz, vehicle.ixz)
 
     @property

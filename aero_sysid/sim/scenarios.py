@@ -11,8 +11,8 @@ is a slow stall approach beyond CL_max and the recovery, with realistic noise.
 from dataclasses import dataclass
 
 from aero_sysid.errors import ConfigError
+from aero_sysid.sampling.vehicle import Vehicle
 from aero_sysid.sim.flight import FlightRecord, simulate
-from aero_sysid.vehicle import Vehicle
 
 _BASELINE = (
     'trim:duration=2',

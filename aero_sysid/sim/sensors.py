@@ -26,8 +26,8 @@ from typing import Any, Union
 
 import numpy as np
 
-from aero_sysid import frames
 from aero_sysid.errors import ConfigError
+from aero_sysid.messages import frames
 from aero_sysid.sim.propulsion import Propulsion
 
 STEP_NS = 5_000_000

@@ -12,8 +12,8 @@ import math
 
 import numpy as np
 
-from aero_sysid import frames
 from aero_sysid.errors import ConfigError
+from aero_sysid.messages import frames
 from aero_sysid.sim.aircraft import Aircraft, CALM, STATE_SIZE
 
 LINEAR_STATE_NAMES = ('north', 'east', 'down', 'u', 'v', 'w', 'phi', 'theta', 'psi', 'p', 'q',

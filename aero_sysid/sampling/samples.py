@@ -1,0 +1,115 @@
+"""Coefficient samples: model inputs and measured coefficients at a common set of stamps.
+
+The one data type that flows from the sampler (inverse kinematics) to training, the baselines
+and the experiments.
+"""
+
+from dataclasses import dataclass, replace
+from typing import Optional, Sequence
+
+import numpy as np
+
+from aero_sysid.messages.records import NS_PER_S
+
+DEFAULT_INPUTS = ('alpha', 'q_hat', 'airspeed', 'elevator', 'throttle')
+DEFAULT_COEFFICIENTS = ('CL', 'CD', 'Cm')
+ALL_COEFFICIENTS = ('CL', 'CD', 'Cm', 'CY', 'Cl', 'Cn')
+KINEMATIC_INPUTS = ('alpha', 'beta', 'q_hat', 'p_hat', 'r_hat', 'alpha_dot_hat', 'airspeed')
+CONTROL_INPUTS = ('elevator', 'aileron', 'rudder', 'throttle')
+
+
+@dataclass(frozen=True)
+class SampleSet:
+    """N samples of model inputs and coefficients.
+
+    ``stamps``: (N,) s; ``inputs``: (N, n_in) in the units of each input name (rad, m/s, ...);
+    ``coefficients``: (N, n_out), non-dimensional; ``weights``: (N,) >= 0 or None (uniform).
+    """
+
+    stamps: np.ndarray
+    inputs: np.ndarray
+    coefficients: np.ndarray
+    input_names: tuple[str, ...]
+    coefficient_names: tuple[str, ...]
+    weights: Optional[np.ndarray] = None
+
+    def __post_init__(self) -> None:
+        n = np.shape(self.stamps)[0] if np.ndim(self.stamps) == 1 else -1
+        if n < 0:
+            raise ValueError('stamps must be 1-D')
+        if np.shape(self.inputs) != (n, len(self.input_names)):
+            raise ValueError(f'inputs shape {np.shape(self.inputs)} != '
+                             f'({n}, {len(self.input_names)})')
+        if np.shape(self.coefficients) != (n, len(self.coefficient_names)):
+            raise ValueError(f'coefficients shape {np.shape(self.coefficients)} != '
+                             f'({n}, {len(self.coefficient_names)})')
+        if self.weights is not None and np.shape(self.weights) != (n,):
+            raise ValueError(f'weights shape {np.shape(self.weights)} != ({n},)')
+
+    def __len__(self) -> int:
+        return int(np.shape(self.stamps)[0])
+
+    def input(self, name: str) -> np.ndarray:
+        """One input column (N,) by name."""
+        return self.inputs[:, self.input_names.index(name)]
+
+    def coefficient(self, name: str) -> np.ndarray:
+        """One coefficient column (N,) by name."""
+        return self.coefficients[:, self.coefficient_names.index(name)]
+
+    def select(self, inputs: Optional[Sequence[str]] = None,
+               coefficients: Optional[Sequence[str]] = None) -> 'SampleSet':
+        """The same samples restricted to (and ordered by) the named inputs and coefficients."""
+        ins = tuple(inputs) if inputs is not None else self.input_names
+        outs = tuple(coefficients) if coefficients is not None else self.coefficient_names
+        missing = [n for n in ins if n not in self.input_names]
+        missing += [n for n in outs if n not in self.coefficient_names]
+        if missing:
+            raise KeyError('not in this sample set: ' + ', '.join(missing))
+        in_idx = [self.input_names.index(n) for n in ins]
+        out_idx = [self.coefficient_names.index(n) for n in outs]
+        return replace(self, inputs=self.inputs[:, in_idx],
+                       coefficients=self.coefficients[:, out_idx],
+                       input_names=ins, coefficient_names=outs)
+
+    def subset(self, index: np.ndarray) -> 'SampleSet':
+        """The samples at a boolean mask or integer index array."""
+        return replace(self, stamps=self.stamps[index], inputs=self.inputs[index],
+                       coefficients=self.coefficients[index],
+                       weights=None if self.weights is None else self.weights[index])
+
+    @staticmethod
+    def concatenate(sets: Sequence['SampleSet']) -> 'SampleSet':
+        """Join sample sets with identical names, in the order given."""
+        if not sets:
+            raise ValueError('nothing to concatenate')
+        first = sets[0]
+        for s in sets[1:]:
+            names = (s.input_names, s.coefficient_names)
+            if names != (first.input_names, first.coefficient_names):
+                raise ValueError('sample sets have different input or coefficient names')
+        weights = None
+        if any(s.weights is not None for s in sets):
+            weights = np.concatenate(
+                [np.ones(len(s)) if s.weights is None else s.weights for s in sets])
+        return SampleSet(np.concatenate([s.stamps for s in sets]),
+                         np.concatenate([s.inputs for s in sets]),
+                         np.concatenate([s.coefficients for s in sets]),
+                         first.input_names, first.coefficient_names, weights)
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One sample at the IMU ``stamp`` (s): inputs (n_in,) and coefficients (n_out,) or None.
+
+    ``stamp_ns``: the same stamp exactly, in integer ns (default: ``stamp`` rounded to ns).
+    """
+
+    stamp: float
+    inputs: np.ndarray
+    coefficients: Optional[np.ndarray]
+    stamp_ns: int = -1
+
+    def __post_init__(self) -> None:
+        if self.stamp_ns < 0:
+            object.__setattr__(self, 'stamp_ns', int(round(self.stamp * NS_PER_S)))

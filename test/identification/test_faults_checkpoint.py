@@ -1,0 +1,126 @@
+"""Checkpoints under a SIGKILL mid-write, and the model path kept free of code (issue 7, 14, 17).
+
+A child process saves checkpoints in a loop (resuming from the file's version, as a restarted
+trainer does) and is SIGKILLed at seeded random moments while a temporary file is being written.
+After every kill the checkpoint loads and is byte for byte one of the complete versions; a
+leftover temporary is either refused by ``load_model`` or complete. Corrupt, truncated, pickled
+and mismatched files are refused in test_checkpoint.py; the estimator keeping its model when
+handed one is in test_faults_nodes.py.
+"""
+
+import ast
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from aero_sysid.errors import CheckpointError
+from aero_sysid.identification.checkpoint import load_model, model_to_bytes
+from aero_sysid.nodes.message_types import message_class, MessageTypeError
+from aero_sysid.sampling.vehicle import SAFE_LOADER
+
+from model_factories import random_model
+from ros_helpers import REPO, wait_for
+
+HIDDEN = (512, 512)        # 6.4 MB checkpoints: a write takes tens of ms
+CHILD = f"""
+import sys
+sys.path.insert(0, {str(REPO / 'test')!r})
+from model_factories import random_model
+from aero_sysid.identification.checkpoint import load_model, save_model
+from aero_sysid.errors import CheckpointError
+path = sys.argv[1]
+base = random_model({HIDDEN!r}, 'tanh', 3, seed=5)
+try:
+    version = load_model(path).version          # resume, as a restarted trainer does
+except CheckpointError:
+    version = 0
+print(f'resumed {{version}}', flush=True)
+while True:
+    version += 1
+    save_model(base.with_version(version), path)
+    print(version, flush=True)
+"""
+
+
+def _temporaries(path: Path) -> list[Path]:
+    return sorted(path.parent.glob(f'.{path.name}.*.tmp'))
+
+
+def test_sigkill_during_checkpoint_writes_never_damages_the_checkpoint(tmp_path):
+    path = tmp_path / 'trainer.pt'
+    base = random_model(HIDDEN, 'tanh', 3, seed=5)
+    rng = np.random.default_rng(14)
+    mid_write, versions = 0, []
+    for _ in range(6):
+        seen = set(_temporaries(path))
+        child = subprocess.Popen([sys.executable, '-c', CHILD, str(path)],
+                                 stdout=subprocess.PIPE, text=True)
+        try:
+            resumed = int(child.stdout.readline().split()[1])
+            assert resumed == (versions[-1] if versions else 0)
+            for _ in range(int(rng.integers(1, 4))):          # let it complete a few saves
+                child.stdout.readline()
+            assert wait_for(lambda: bool(set(_temporaries(path)) - seen), 10, interval=0.0005)
+            time.sleep(rng.uniform(0.0, 0.005))
+            child.send_signal(signal.SIGKILL)
+            assert child.wait(timeout=10) == -signal.SIGKILL
+        finally:
+            if child.poll() is None:
+                child.kill()
+            child.stdout.close()
+        loaded = load_model(path)
+        assert path.read_bytes() == model_to_bytes(base.with_version(loaded.version))
+        assert loaded.version > (versions[-1] if versions else 0)
+        versions.append(loaded.version)
+        for temporary in sorted(set(_temporaries(path)) - seen):
+            mid_write += 1
+            data = temporary.read_bytes()
+            try:
+                left = load_model(temporary)
+            except CheckpointError:
+                continue                                   # a partial file: refused
+            assert data == model_to_bytes(base.with_version(left.version))
+    assert mid_write >= 3, 'the kills never landed inside a write'
+    assert versions == sorted(versions)
+
+
+def test_loading_a_model_runs_no_code_path_chosen_by_the_data():
+    """Static check of the package: no unpickling, eval or exec; torch.load only weights_only."""
+    offences = []
+    for source in sorted((REPO / 'aero_sysid').rglob('*.py')):
+        tree = ast.parse(source.read_text(), str(source))
+        for node in ast.walk(tree):
+            if not isinstance(node, ast.Call):
+                continue
+            name = ast.unparse(node.func)
+            if name in ('eval', 'exec', 'pickle.load', 'pickle.loads', 'marshal.loads',
+                        'yaml.unsafe_load', 'os.system'):
+                offences.append(f'{source.name}:{node.lineno} {name}')
+            if name == 'yaml.load' and not any(   # only with the package's safe loader
+                    k.arg == 'Loader' and ast.unparse(k.value) == 'SAFE_LOADER'
+                    for k in node.keywords):
+                offences.append(f'{source.name}:{node.lineno} yaml.load without SAFE_LOADER')
+            if name == 'torch.load' and not any(
+                    k.arg == 'weights_only' and ast.unparse(k.value) == 'True'
+                    for k in node.keywords):
+                offences.append(f'{source.name}:{node.lineno} torch.load without weights_only')
+    assert offences == []
+    # SAFE_LOADER builds plain data only: a safe constructor, not the full or unsafe one.
+    assert issubclass(SAFE_LOADER, yaml.constructor.SafeConstructor)
+    assert not issubclass(SAFE_LOADER, yaml.constructor.FullConstructor)
+    with pytest.raises(yaml.YAMLError):
+        yaml.load('!!python/object/apply:os.system ["true"]', Loader=SAFE_LOADER)
+
+
+@pytest.mark.parametrize('type_name', ['os/path/join', 'os/msg/system', 'std_msgs/msg/__init__',
+                                       'std_msgs/msg/../../os', 'std_msgs/srv/Empty'])
+def test_a_bag_type_name_cannot_import_arbitrary_code(type_name):
+    with pytest.raises(MessageTypeError):
+        message_class(type_name)
+    assert message_class('std_msgs/msg/String').__name__ == 'String'
