@@ -6,7 +6,7 @@ VENV := .venv
 STAMP := $(VENV)/.aero_sysid-installed
 PIP_LOG := $(VENV)/pip-install.log
 
-.PHONY: setup demo test bench bags
+.PHONY: setup demo test bench bags test-cpus test-seeds
 
 setup: $(STAMP)
 
@@ -31,3 +31,21 @@ bench: setup
 
 bags: setup
 	$(VENV)/bin/aero-sysid make-bags
+
+# The numerical tests as two other CPUs would run them (math libraries pick kernels per CPU):
+# conservative SSE kernels, then AVX2 ones (docs/testing.md).
+NUMERICAL_TESTS := test/identification/test_training_chunks.py test/sim/test_bags.py \
+	test/studies/test_noise_sweep.py test/studies/test_rpv_study.py
+CPU_COMPATIBLE := MKL_CBWR=COMPATIBLE OPENBLAS_CORETYPE=Prescott ATEN_CPU_CAPABILITY=default
+CPU_AVX2 := MKL_ENABLE_INSTRUCTIONS=AVX2 OPENBLAS_CORETYPE=Haswell
+
+test-cpus: setup
+	$(CPU_COMPATIBLE) $(VENV)/bin/python -m pytest -q $(NUMERICAL_TESTS)
+	$(CPU_AVX2) $(VENV)/bin/python -m pytest -q $(NUMERICAL_TESTS)
+
+# The seed sweep (network never loses to OLS, 5 seeds x 3 variants; ~15 min) natively and
+# under both kernel settings.
+test-seeds: setup
+	$(VENV)/bin/python -m pytest -q -m slow test/studies/test_noise_sweep.py
+	$(CPU_COMPATIBLE) $(VENV)/bin/python -m pytest -q -m slow test/studies/test_noise_sweep.py
+	$(CPU_AVX2) $(VENV)/bin/python -m pytest -q -m slow test/studies/test_noise_sweep.py

@@ -18,6 +18,10 @@ COMMANDS = {
     'simulate': ('simulate', 'fly the simulator and write a rosbag2 with the truth topics'),
     'make-bags': ('make_bags', 'regenerate every shipped bag in bags/ bit for bit'),
     'fit': ('fit', 'sample bags and train a network; write the model checkpoint'),
+    'samples': ('samples', 'write the measured samples of a bag (inputs, coefficients, flags) '
+                'as CSV'),
+    'inspect': ('inspect', 'data-quality report of a bag before fitting: rates, gaps, '
+                'excitation, figure'),
     'replay': ('replay', 'run the estimator over a bag exactly as the node would; write a bag'),
     'lift-curve': ('lift_curve', "the paper's lift-curve example (section 4.1), with figures"),
     'rpv-study': ('rpv_study', "the paper's RPV study (section 4.2): network vs OLS vs truth"),
@@ -52,15 +56,17 @@ def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point of ``aero-sysid``; returns the exit status."""
     args_list = list(sys.argv[1:] if argv is None else argv)
-    parser = build_parser(args_list)
-    args = parser.parse_args(args_list)
+    command = next((a for a in args_list if not a.startswith('-')), '')
     try:
+        # Ctrl-C may come while the command's module (torch, rclpy) is still being imported.
+        parser = build_parser(args_list)
+        args = parser.parse_args(args_list)
         return int(args._run(args) or 0)
     except AeroSysidError as exc:
-        print(f'aero-sysid {args.command}: error: {exc}', file=sys.stderr)
+        print(f'aero-sysid {command}: error: {exc}', file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f'aero-sysid {args.command}: interrupted', file=sys.stderr)
+        print(f'aero-sysid {command}: interrupted', file=sys.stderr)
         return 130
 
 

@@ -2,16 +2,29 @@
 
 The shipped bags (``bags/``) and the vehicle parameter file (``config/rpv.yaml``) sit next to
 the ``aero_sysid`` package in the source tree (``pip install -e .``, running from a checkout); a
-colcon install puts them in ``share/aero_sysid/``. ``ament_index_python`` is imported only when
-the source tree does not have them, so this module works without ROS.
+colcon install puts them in ``<prefix>/share/aero_sysid/``. The install is found as the ament
+index finds it (``get_package_share_directory``): the first prefix on ``AMENT_PREFIX_PATH`` whose
+``share/ament_index/resource_index/packages/aero_sysid`` marker exists. That is a file-system
+convention, so this module needs no ROS package.
 """
 
+import os
 from pathlib import Path
+from typing import Optional
 
 from aero_sysid.errors import ConfigError
 
 PACKAGE = 'aero_sysid'
 SOURCE_ROOT = Path(__file__).resolve().parent.parent
+MARKER = Path('share') / 'ament_index' / 'resource_index' / 'packages' / PACKAGE
+
+
+def installed_share() -> Optional[Path]:
+    """``<prefix>/share/aero_sysid`` of the first ament prefix that has the package, or None."""
+    for prefix in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep):
+        if prefix and (Path(prefix) / MARKER).is_file():
+            return Path(prefix) / 'share' / PACKAGE
+    return None
 
 
 def shipped_path(relative: str) -> Path:
@@ -23,16 +36,11 @@ def shipped_path(relative: str) -> Path:
     candidate = SOURCE_ROOT / relative
     if candidate.exists():
         return candidate
-    try:
-        from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
-    except ImportError:
-        raise ConfigError(f'{relative}: not in the source tree {SOURCE_ROOT} and '
-                          'ament_index_python is not importable to find the install') from None
-    try:
-        installed = Path(get_package_share_directory(PACKAGE)) / relative
-    except PackageNotFoundError:
+    share = installed_share()
+    if share is None:
         raise ConfigError(f'{relative}: not in the source tree {SOURCE_ROOT} and package '
-                          f'{PACKAGE} is not installed (source the colcon install)') from None
+                          f'{PACKAGE} is not on AMENT_PREFIX_PATH (source the colcon install)')
+    installed = share / relative
     if not installed.exists():
-        raise ConfigError(f'{relative}: not in {SOURCE_ROOT} nor in {installed.parent}')
+        raise ConfigError(f'{relative}: not in {SOURCE_ROOT} nor in {share}')
     return installed

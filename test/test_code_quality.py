@@ -27,24 +27,12 @@ def test_ruff_lint_ament_settings():
     assert result.returncode == 0, result.stdout + result.stderr
 
 
-def test_mypy_on_core(tmp_path):
+def test_mypy_on_the_whole_package(tmp_path):
     result = subprocess.run(
         [str(BIN / 'mypy'), '--ignore-missing-imports', '--follow-imports=silent',
-         '--cache-dir', str(tmp_path / 'mypy'), '--exclude', 'aero_sysid/nodes/',
-         '--exclude', 'aero_sysid/commands/', '-p', 'aero_sysid'],
+         '--cache-dir', str(tmp_path / 'mypy'), '-p', 'aero_sysid'],
         cwd=REPO, capture_output=True, text=True)
     assert result.returncode == 0, result.stdout + result.stderr
-
-
-def _imported_top_levels(path: Path, module_level_only: bool = False) -> set[str]:
-    tree = ast.parse(path.read_text(), str(path))
-    names: set[str] = set()
-    for node in (tree.body if module_level_only else ast.walk(tree)):
-        if isinstance(node, ast.Import):
-            names.update(a.name.split('.')[0] for a in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            names.add(node.module.split('.')[0])
-    return names
 
 
 def test_package_xml_declares_every_ros_dependency():
@@ -55,21 +43,53 @@ def test_package_xml_declares_every_ros_dependency():
     declared = {e.text for e in root if e.tag.endswith('depend')}
     used = set()
     for path in (REPO / 'aero_sysid').rglob('*.py'):
-        used |= _imported_top_levels(path) & ROS_PACKAGES
+        used |= {m.split('.')[0] for m in _imported_modules(path)} & ROS_PACKAGES
     assert used <= declared, f'imported but not in package.xml: {sorted(used - declared)}'
 
 
-def test_core_imports_no_rclpy():
-    """The core is plain Python: only nodes/ and the ROS-facing commands import ROS at load."""
-    ros_facing = {'nodes', 'commands'}
+# Where ROS may be imported: the nodes, the benchmarks of the nodes, and the commands that need a
+# ROS graph. Everything else (the core and the offline commands) imports no ROS package.
+ROS_FACING = {('nodes',), ('benchmarks',), ('commands', 'play.py'), ('commands', 'record.py'),
+              ('commands', 'run_nodes.py'), ('commands', 'bench.py')}
+
+
+def _imported_modules(path: Path) -> set[str]:
+    """Every absolute module an ``import`` at any depth of the file names."""
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+    return names
+
+
+def test_no_ros_import_outside_the_ros_facing_modules():
     offenders = []
-    for path in (REPO / 'aero_sysid').rglob('*.py'):
-        rel = path.relative_to(REPO / 'aero_sysid')
-        if rel.parts[0] in ros_facing:
+    for path in sorted((REPO / 'aero_sysid').rglob('*.py')):
+        rel = path.relative_to(REPO / 'aero_sysid').parts
+        if rel[:1] in ROS_FACING or rel[:2] in ROS_FACING:
             continue
-        if _imported_top_levels(path, True) & {'rclpy', 'std_msgs', 'sensor_msgs', 'nav_msgs'}:
-            offenders.append(str(rel))
-    assert not offenders, f'core modules importing ROS: {offenders}'
+        ros = {m for m in _imported_modules(path)
+               if m.split('.')[0] in ROS_PACKAGES
+               or m.startswith(('aero_sysid.nodes', 'aero_sysid.benchmarks'))}
+        if ros:
+            offenders.append(f'{"/".join(rel)}: {", ".join(sorted(ros))}')
+    assert not offenders, offenders
+
+
+def test_the_offline_commands_load_no_ros_package():
+    """Loaded for real in a fresh interpreter, not only parsed: nothing pulls ROS in."""
+    code = ('import sys\n'
+            'from aero_sysid import cli\n'
+            'from aero_sysid.commands import demo, fit, lift_curve, make_bags, noise_sweep, '
+            'replay, rpv_study, simulate\n'
+            f'ros = {sorted(ROS_PACKAGES)!r}\n'
+            'print(",".join(sorted(m for m in sys.modules if m.split(".")[0] in ros)))\n')
+    result = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == ''
 
 
 def test_console_scripts_resolve_to_functions():

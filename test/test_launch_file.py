@@ -61,3 +61,21 @@ def test_args_used_are_declared():
     text = LAUNCH.read_text()
     declared = {a.get('name') for a in ET.parse(LAUNCH).getroot().iter('arg')}
     assert set(re.findall(r'\$\(var (\w+)\)', text)) == declared
+
+
+def test_the_sros2_policy_is_well_formed_and_grants_every_node_its_topics(repo_root):
+    """docs/sros2/aero_sysid_policy.xml: one enclave per node, each allowed its state topics."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.parse(repo_root / 'docs' / 'sros2' / 'aero_sysid_policy.xml').getroot()
+    assert root.tag == 'policy' and root.get('version') == '0.2.0'
+    profiles = {p.get('node'): p for p in root.iter('profile')}
+    assert set(profiles) == {'sampler', 'trainer', 'estimator', 'controller'}
+    state = {'imu', 'odom', 'controls', 'air_velocity', 'thrust'}
+    for node in ('sampler', 'estimator', 'controller'):
+        allowed = {t.text for ts in profiles[node].iter('topics')
+                   if ts.get('subscribe') == 'ALLOW' for t in ts}
+        assert state <= allowed, node
+    published = {t.text for ts in profiles['trainer'].iter('topics')
+                 if ts.get('publish') == 'ALLOW' for t in ts}
+    assert 'model' in published

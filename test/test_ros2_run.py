@@ -13,6 +13,7 @@ from ament_index_python.packages import get_package_prefix
 import numpy as np
 import pytest
 
+from aero_sysid.errors import ConfigError
 from aero_sysid.identification.checkpoint import save_model
 from aero_sysid.sampling.samples import DEFAULT_COEFFICIENTS, DEFAULT_INPUTS
 
@@ -113,3 +114,17 @@ def test_run_command_hosts_the_three_nodes(prefix, probe, monkeypatch):
     finally:
         code, _, err = interrupt(proc, timeout=10)
     assert code == 0, err
+
+
+def test_the_shipped_files_are_found_where_the_ament_index_puts_them(prefix, monkeypatch):
+    from ament_index_python.packages import get_package_share_directory
+
+    from aero_sysid import shipped
+
+    monkeypatch.setenv('AMENT_PREFIX_PATH', os.pathsep.join(['/nonexistent', str(prefix)]))
+    assert shipped.installed_share() == Path(get_package_share_directory('aero_sysid'))
+    monkeypatch.setattr(shipped, 'SOURCE_ROOT', Path('/nonexistent'))
+    assert shipped.shipped_path('config/rpv.yaml') == prefix / 'share/aero_sysid/config/rpv.yaml'
+    monkeypatch.setenv('AMENT_PREFIX_PATH', '/nonexistent')
+    with pytest.raises(ConfigError, match='is not on AMENT_PREFIX_PATH'):
+        shipped.shipped_path('config/rpv.yaml')

@@ -48,7 +48,8 @@ def main(argv: Optional[list[str]] = None) -> int:
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
-    from aero_sysid.messages.arrays import encode, rclpy_types
+    from aero_sysid.messages.arrays import encode
+    from aero_sysid.nodes.message_types import rclpy_types
     from aero_sysid.nodes.qos import MODEL_QOS, SAMPLES_QOS
 
     with np.load(args.samples) as data:

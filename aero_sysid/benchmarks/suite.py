@@ -281,10 +281,10 @@ def _online(w: Workload, opts: Options, work: Path) -> _Measured:
 
 
 def _trainer_settings(vehicle_file: Path) -> dict[str, Any]:
-    from aero_sysid.nodes.parameters import parameter_file_values
     from aero_sysid.nodes.trainer_node import TRAINER_SPECS
+    from aero_sysid.parameters import node_values
 
-    values = parameter_file_values(vehicle_file, 'trainer', TRAINER_SPECS)
+    values = node_values(vehicle_file, 'trainer', TRAINER_SPECS)
     return {k: values[k] for k in ('update_period', 'time_budget', 'min_samples', 'buffer_size')}
 
 
@@ -455,10 +455,10 @@ def run(opts: Options, workload: Optional[Workload] = None) -> Report:
 
 def _training_config(vehicle_file: Path, max_epochs: Optional[int]) -> Any:
     """The trainer's training settings from the parameter file, epochs capped for small runs."""
-    from aero_sysid.nodes.parameters import parameter_file_values
-    from aero_sysid.nodes.training_parameters import training_config_from, TRAINING_SPECS
+    from aero_sysid.identification.training_parameters import training_config_from, TRAINING_SPECS
+    from aero_sysid.parameters import node_values
 
-    config = training_config_from(parameter_file_values(vehicle_file, 'trainer',
+    config = training_config_from(node_values(vehicle_file, 'trainer',
                                                         TRAINING_SPECS))
     if max_epochs is not None and config.max_epochs > max_epochs:
         config = replace(config, max_epochs=max_epochs)

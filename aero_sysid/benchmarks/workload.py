@@ -55,15 +55,17 @@ class Workload:
 def node_configuration(vehicle_file: Path, node: str,
                        with_coefficients: bool) -> tuple[Vehicle, SamplerConfig]:
     """The vehicle and sampler settings the node called ``node`` reads from the parameter file."""
-    from aero_sysid.nodes.parameters import (
-        parameter_file_values,
+    from aero_sysid.parameters import (
+        node_values,
         sampler_config_from,
         SAMPLER_SPECS,
+        TRAINING_SAMPLER_SPECS,
         vehicle_from,
         VEHICLE_SPECS,
     )
 
-    values = parameter_file_values(vehicle_file, node, VEHICLE_SPECS + SAMPLER_SPECS)
+    specs = TRAINING_SAMPLER_SPECS if node == 'sampler' else SAMPLER_SPECS
+    values = node_values(vehicle_file, node, VEHICLE_SPECS + specs)
     return vehicle_from(values), sampler_config_from(values, with_coefficients=with_coefficients)
 
 

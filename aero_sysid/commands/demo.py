@@ -34,7 +34,8 @@ from aero_sysid.errors import AeroSysidError, ConfigError
 from aero_sysid.identification.checkpoint import save_model
 from aero_sysid.identification.model import AeroModel
 from aero_sysid.messages.bagio import read_messages
-from aero_sysid.sampling.vehicle import load_vehicle, Vehicle
+from aero_sysid.parameters import load_vehicle
+from aero_sysid.sampling.vehicle import Vehicle
 from aero_sysid.shipped import shipped_path
 from aero_sysid.sim.flight import FlightRecord, simulate
 from aero_sysid.studies.closed_loop import (

@@ -1,7 +1,8 @@
 """``aero-sysid fit BAG [BAG ...] --vehicle FILE --model OUT``: sample bags, train, save.
 
 The parameter file is read as the nodes read it: the vehicle block, the ``sampler`` node's
-section for the sampler settings (so offline samples are computed like the live trainer's), and
+section for the sampler settings with the offline defaults for what it leaves unset (centred
+differentiator, window and largest gap from the measured rates: :mod:`~.samples`), and
 the ``trainer`` node's ``training.*`` settings, which the options below override. The model is
 written atomically; an existing ``OUT`` is kept unless ``--overwrite``.
 """
@@ -10,18 +11,18 @@ import argparse
 from dataclasses import replace
 from pathlib import Path
 
-from aero_sysid.errors import ConfigError
-from aero_sysid.identification.checkpoint import save_model
-from aero_sysid.identification.training import fit_model, TrainingConfig
-from aero_sysid.nodes.parameters import (
-    parameter_file_values,
-    sampler_config_from,
-    SAMPLER_SPECS,
-    vehicle_from,
-    VEHICLE_SPECS,
+from aero_sysid.commands.samples import (
+    add_window_arguments,
+    measured_note,
+    measured_samples,
+    offline_settings,
+    propulsion_note,
 )
-from aero_sysid.nodes.training_parameters import training_config_from, TRAINING_SPECS
-from aero_sysid.sampling.sampler import sample_bag
+from aero_sysid.identification.checkpoint import check_model_output, save_model
+from aero_sysid.identification.training import fit_model, TrainingConfig
+from aero_sysid.identification.training_parameters import training_config_from, TRAINING_SPECS
+from aero_sysid.messages.topics import add_topic_arguments, topic_names
+from aero_sysid.parameters import node_values
 from aero_sysid.sampling.samples import SampleSet
 
 # Option → TrainingConfig field.
@@ -36,6 +37,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='ROS 2 parameter file (vehicle block, sampler/trainer sections)')
     parser.add_argument('--model', type=Path, required=True, help='output checkpoint file')
     parser.add_argument('--overwrite', action='store_true', help='replace an existing model')
+    add_topic_arguments(parser)
+    add_window_arguments(parser)
     group = parser.add_argument_group('training options (override the parameter file)')
     group.add_argument('--hidden', type=int, nargs='+', metavar='W', help='hidden widths')
     group.add_argument('--ensemble', type=int, metavar='K', help='ensemble members')
@@ -47,7 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def training_config(args: argparse.Namespace) -> TrainingConfig:
     """The parameter file's training settings with the command-line options applied."""
-    config = training_config_from(parameter_file_values(args.vehicle, 'trainer', TRAINING_SPECS))
+    config = training_config_from(node_values(args.vehicle, 'trainer', TRAINING_SPECS))
     given = {field: getattr(args, option) for option, field in _OVERRIDES.items()
              if getattr(args, option) is not None}
     return replace(config, **given) if given else config
@@ -55,21 +58,22 @@ def training_config(args: argparse.Namespace) -> TrainingConfig:
 
 def run(args: argparse.Namespace) -> int:
     """Train on the bags and write the model; returns 0."""
-    if args.model.exists() and not args.overwrite:
-        raise ConfigError(f'{args.model}: output exists (use --overwrite to replace it)')
-    if not args.model.parent.is_dir():
-        raise ConfigError(f'{args.model}: folder {args.model.parent} does not exist')
-    values = parameter_file_values(args.vehicle, 'sampler', VEHICLE_SPECS + SAMPLER_SPECS)
-    vehicle = vehicle_from(values)
-    sampler = sampler_config_from(values)
+    check_model_output(args.model, args.overwrite)
+    settings = offline_settings(args.vehicle)
+    vehicle = settings.vehicle
+    print(f'aero-sysid fit: sampler settings: {settings.describe()}')
     config = training_config(args)
-    sets = [sample_bag(bag, vehicle, sampler) for bag in args.bags]
+    names = topic_names(args)
+    sets = [measured_samples(bag, settings, args, names=names) for bag in args.bags]
     samples = SampleSet.concatenate(sets)
+    print(f'aero-sysid fit: {propulsion_note(samples)}; {measured_note(samples)}')
     print(f'aero-sysid fit: {len(samples)} samples from {len(sets)} bag(s); training '
           f'{"x".join(map(str, config.hidden))} x{config.ensemble} on '
           f'{", ".join(samples.coefficient_names)} over {", ".join(samples.input_names)}')
     model, report = fit_model(samples, config)
-    save_model(model, args.model)
+    # Recorded for replay and the estimator, which warn when their vehicle differs; save_model
+    # refuses (writes nothing) a model that would not load.
+    save_model(model.with_metadata(vehicle=vehicle.to_parameters()), args.model)
     rmse = ', '.join(f'{k} {v:.3g}' for k, v in report.validation_rmse.items()) or 'n/a'
     fallback = f'; OLS kept for {", ".join(report.fallback_outputs)}' \
         if report.fallback_outputs else ''

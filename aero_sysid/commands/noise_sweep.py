@@ -12,7 +12,7 @@ from pathlib import Path
 from aero_sysid.atomic_file import atomic_write_text
 from aero_sysid.commands.rpv_study import config_to_dict
 from aero_sysid.errors import AeroSysidError, ConfigError
-from aero_sysid.sampling.vehicle import load_vehicle
+from aero_sysid.parameters import load_vehicle
 from aero_sysid.shipped import shipped_path
 from aero_sysid.studies.noise_sweep import FACTORS, format_table, run_noise_sweep, series, to_dict
 from aero_sysid.studies.rpv_study import DEFAULT, QUICK

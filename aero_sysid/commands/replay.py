@@ -16,16 +16,19 @@ atomically, so a failure leaves no output.
 import argparse
 import itertools
 from pathlib import Path
+import sys
 from typing import Collection, Mapping
 
 from aero_sysid.errors import BagError
 from aero_sysid.estimation.estimator import Estimate, Estimator
-from aero_sysid.identification.checkpoint import load_model
+from aero_sysid.identification.checkpoint import load_model, vehicle_mismatch
 from aero_sysid.identification.model import AeroModel
 from aero_sysid.messages.bagio import array_serialiser, BagWriter, read_messages, STORAGES
 from aero_sysid.messages.cdr import diagnostic_status
-from aero_sysid.nodes.parameters import (
-    parameter_file_values,
+from aero_sysid.messages.records import KINDS
+from aero_sysid.messages.topics import add_topic_arguments, state_topics, topic_names
+from aero_sysid.parameters import (
+    node_values,
     sampler_config_from,
     SAMPLER_SPECS,
     vehicle_from,
@@ -49,24 +52,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--overwrite', action='store_true', help='replace an existing output')
     parser.add_argument('--storage', choices=sorted(STORAGES), default='mcap',
                         help='output storage (default mcap)')
+    add_topic_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
     """Replay the estimator; returns 0 with the output bag written."""
-    values = parameter_file_values(args.vehicle, NODE_NAME, VEHICLE_SPECS + SAMPLER_SPECS)
+    values = node_values(args.vehicle, NODE_NAME, VEHICLE_SPECS + SAMPLER_SPECS)
     vehicle = vehicle_from(values)
     config = sampler_config_from(values, with_coefficients=False)
     model = load_model(args.model, input_names=config.inputs, output_names=config.coefficients)
+    mismatch = vehicle_mismatch(model, vehicle.to_parameters())
+    if mismatch:
+        print(f'aero-sysid replay: warning: {mismatch} (--vehicle {args.vehicle})',
+              file=sys.stderr)
+    # The output is checked before any work (exists, writable, replaceable, not the input).
+    bag_writer = BagWriter(args.out, args.storage, overwrite=args.overwrite, protect=[args.bag])
     estimator = Estimator(model, config.inputs)
     sampler = CoefficientSampler(vehicle, config)
     kinds: dict[str, str] = {}   # topic -> kind
 
+    names = topic_names(args)
+
     def choose(present: Mapping[str, str]) -> Collection[str]:
-        kinds.update((t, t.lstrip('/')) for t in present if t.lstrip('/') in sampler.kinds)
         required = {'imu', 'odom'} | ({'controls'} if config.control_names else set())
-        missing = sorted(required - set(kinds.values()))
-        if missing:
-            raise BagError(f'{args.bag}: required topic(s) missing: {", ".join(missing)}')
+        kinds.update(state_topics(args.bag, present, names,
+                                  {k: k for k in KINDS if k in sampler.kinds}, required))
         return list(kinds)
 
     messages = read_messages(args.bag, topics=choose, serialised=True)
@@ -74,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     first = next(chunks, [])        # the bag is open and its topics checked before writing
     output = _Output(model)
     written = invalid = 0
-    with BagWriter(args.out, args.storage, overwrite=args.overwrite) as writer:
+    with bag_writer as writer:
         for samples in itertools.chain([first], chunks):
             for estimate in estimator.estimate_many(samples):
                 output.write(writer, estimate)

@@ -14,7 +14,8 @@ from typing import Any, Sequence
 
 from aero_sysid.atomic_file import atomic_write_text
 from aero_sysid.errors import AeroSysidError, ConfigError
-from aero_sysid.sampling.vehicle import load_vehicle, Vehicle
+from aero_sysid.parameters import load_vehicle
+from aero_sysid.sampling.vehicle import Vehicle
 from aero_sysid.shipped import shipped_path
 from aero_sysid.studies.rpv_study import (
     DEFAULT,

@@ -2,8 +2,8 @@
 
 import argparse
 
-from aero_sysid.messages.bagio import STORAGES
-from aero_sysid.sampling.vehicle import load_vehicle
+from aero_sysid.messages.bagio import check_output, STORAGES
+from aero_sysid.parameters import load_vehicle
 from aero_sysid.sim.bag_export import write_bag
 from aero_sysid.sim.excitation import MANOEUVRES
 from aero_sysid.sim.flight import simulate
@@ -39,6 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Simulate and write the bag; ConfigError/BagError on bad input (exit 2 via the CLI)."""
     vehicle = load_vehicle(args.vehicle)
+    check_output(args.out, overwrite=args.overwrite)   # before the flight is simulated
     record = simulate(vehicle, args.manoeuvre, airspeed=args.airspeed, altitude=args.altitude,
                       noise=args.noise, turbulence=args.turbulence, seed=args.seed,
                       duration=args.duration)

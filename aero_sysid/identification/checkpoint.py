@@ -7,26 +7,31 @@ weights) and ``state`` (a dict of float64 tensors) — read back with
 architecture the config declares is checked against the tensors, the input/output names against
 what the caller expects, and every weight for finiteness; then the state dict is loaded into the
 network with ``strict=True``. Every fault raises :class:`~aero_sysid.errors.CheckpointError` with
-the reason.
+the reason. A checkpoint file is read only if it is a regular file of at most
+:data:`MAX_MODEL_BYTES`, and a model is written only if it passes the same checks (so a written
+checkpoint always loads). The config's metadata may record the ``vehicle`` constants the model was
+trained for (:func:`vehicle_mismatch` compares them with the vehicle in use).
 """
 
 import hashlib
 import io
 import json
 import os
-from pathlib import Path
 import pickle
-from typing import Any, Optional, Sequence, Union
+from typing import Any, Mapping, Optional, Sequence, Union
 import zipfile
 
 import torch
 
-from aero_sysid.atomic_file import atomic_write_bytes
+from aero_sysid.atomic_file import atomic_write_bytes, read_regular_file
 from aero_sysid.errors import CheckpointError
 from aero_sysid.identification.model import AeroModel, ModelConfig, network_with_state
 
 FORMAT = 'aero_sysid.model'
 FORMAT_VERSION = 1
+# Largest checkpoint file read (bytes): a 4x256 ensemble of 16 members is ~10 MB; the shipped
+# models are ~1 MB. Anything larger is refused before it is read.
+MAX_MODEL_BYTES = 64 * 2 ** 20
 PathLike = Union[str, os.PathLike]
 
 
@@ -54,14 +59,20 @@ def model_to_bytes(model: AeroModel) -> bytes:
 
 
 def save_model(model: AeroModel, path: PathLike) -> None:
-    """Write ``model`` to the checkpoint file ``path`` atomically.
+    """Write ``model`` to the checkpoint file ``path`` atomically, if it would load again.
 
     Raises:
-        CheckpointError: the folder does not exist or cannot be written.
+        CheckpointError: the model fails a check of :func:`load_model` (nothing is written),
+            or the folder does not exist or cannot be written.
 
     """
+    data = model_to_bytes(model)
     try:
-        atomic_write_bytes(path, model_to_bytes(model))
+        _decode(data, f'{path} (not written)', None, None)
+    except CheckpointError as exc:
+        raise CheckpointError(f'{exc}; refusing to write an unloadable model') from None
+    try:
+        atomic_write_bytes(path, data)
     except OSError as exc:
         raise CheckpointError(f'cannot write model checkpoint {path}: {exc}') from exc
 
@@ -75,11 +86,67 @@ def load_model(path: PathLike, *, input_names: Optional[Sequence[str]] = None,
             another format, architecture or input/output set, or with non-finite weights.
 
     """
+    return _decode(_read_file(path), str(path), input_names, output_names)
+
+
+def is_checkpoint(path: PathLike) -> bool:
+    """Whether ``path`` is a file this package wrote (an ``aero_sysid.model`` checkpoint)."""
     try:
-        data = Path(path).read_bytes()
+        payload = _read_payload(_read_file(path), CheckpointError)
+    except CheckpointError:
+        return False
+    return isinstance(payload, dict) and payload.get('format') == FORMAT
+
+
+def check_model_output(path: PathLike, overwrite: bool) -> None:
+    """Refuse, before any work, a checkpoint output that cannot or must not be written.
+
+    Raises:
+        CheckpointError: ``path`` exists and ``overwrite`` is not set; it is a symlink, a
+            folder or a file this package did not write (never replaced); its folder is
+            missing or not writable.
+
+    """
+    p = os.fspath(path)
+    parent = os.path.dirname(p) or '.'
+    if not os.path.isdir(parent):
+        raise CheckpointError(f'{p}: folder {parent} does not exist')
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise CheckpointError(f'{p}: folder {parent} is not writable')
+    if os.path.islink(p):
+        raise CheckpointError(f'{p}: is a symlink; refusing to replace it')
+    if not os.path.lexists(p):
+        return
+    if not overwrite:
+        raise CheckpointError(f'{p}: output exists (use --overwrite to replace it)')
+    if not is_checkpoint(p):
+        raise CheckpointError(f'{p}: is not an {FORMAT} checkpoint; refusing to replace it')
+
+
+def vehicle_mismatch(model: AeroModel, vehicle: Mapping[str, float]) -> Optional[str]:
+    """Why the vehicle constants ``model`` records differ from ``vehicle`` (None: they agree).
+
+    ``vehicle`` is a ``vehicle`` block (``Vehicle.to_parameters()``); a model that records no
+    vehicle (trained on-line, or before the constants were recorded) is not compared. Values
+    agree within a relative 1e-9 (a YAML round trip of a float is exact; the margin only absorbs
+    an int written as a float).
+    """
+    trained = model.config.metadata.get('vehicle')
+    if not isinstance(trained, Mapping):
+        return None
+    differ = [f'{k} {trained.get(k)!r} (trained) vs {v!r}' for k, v in sorted(vehicle.items())
+              if not isinstance(trained.get(k), (int, float))
+              or abs(float(trained[k]) - float(v)) > 1e-9 * max(abs(float(v)), 1e-300)]
+    if not differ:
+        return None
+    return f'model version {model.version} was trained for another vehicle: {"; ".join(differ)}'
+
+
+def _read_file(path: PathLike) -> bytes:
+    try:
+        return read_regular_file(path, MAX_MODEL_BYTES)
     except OSError as exc:
         raise CheckpointError(f'cannot read model checkpoint {path}: {exc}') from exc
-    return _decode(data, str(path), input_names, output_names)
 
 
 def model_from_bytes(data: bytes, *, input_names: Optional[Sequence[str]] = None,

@@ -20,7 +20,9 @@ Both train an :class:`~aero_sysid.identification.network.EnsembleMLP` on standar
    data.
 5. The refit: the selected configuration is retrained from the same initial weights on all
    samples (validation blocks and gaps included), each member for its selected number of
-   epochs, so the final model — like the OLS it is compared with — uses every sample.
+   epochs, so the final model — like the OLS it is compared with — uses every sample. A refit
+   that moves an output by more than ``REFIT_DRIFT`` of the validated network's departure from
+   OLS is not the network the guard validated: the validated network is kept instead.
 
 The loss is the sample-weighted mean squared error or, with ``loss='huber'``, the Huber loss with
 a threshold of ``huber_delta`` robust residual standard deviations (so rare spikes of tens of σ
@@ -53,6 +55,11 @@ LOSSES = ('mse', 'huber')
 # still, but 8192 keeps every flight of the studies and benchmarks (up to ~6000 samples) in one
 # pass, so their models are the same to the last bit as without chunks.
 CHUNK_ROWS = 8192
+# The refit is kept only while it changes each output's prediction by less than this fraction
+# of the validated network's departure from OLS (see _refit_drifted); otherwise the validated
+# network itself is the model. Measured on the clean baseline flight, one member, 600 epochs:
+# refits that generalised moved 0.13-0.28 of the departure, the one that lost moved 3.2.
+REFIT_DRIFT = 0.5
 
 
 @dataclass(frozen=True)
@@ -668,13 +675,35 @@ def _fit(samples: SampleSet, prob: _Problem, in_scaler: Standardiser,
     if refit:
         every = np.arange(len(samples))
         prob_all = _problem(samples, every, every[:0], in_scaler, out_scaler, config)
+        selected = net
         net = _network(n_in, n_out, config, initial)
         _fall_back(net, linear_only, prob_all.slope, prob_all.intercept)
         _train(net, prob_all, config, deadline=None, progress=None, generator=generator,
                stop_at=run.member_best, polish=run.polished)
         _fall_back(net, lose, prob_all.slope, prob_all.intercept)
+        if _refit_drifted(selected, net, prob):
+            net, refit = selected, False
     names = tuple(samples.coefficient_names[j] for j in lose)
     return _Fit(net, run, val_rmse, ols_rmse, names, val_loss, refit)
+
+
+def _refit_drifted(selected: EnsembleMLP, refitted: EnsembleMLP, prob: _Problem) -> bool:
+    """True when the refit is not the network the guard validated, for some output.
+
+    The refit retrains from the same initial weights on more rows; with few members its Adam
+    path can end at another function, which no held-out row has checked (measured: CL 3.6x
+    worse than OLS on the validation flight after a refit whose selected network beat OLS 2x).
+    An output's refit counts as validated while its weighted RMS change over all rows stays
+    below :data:`REFIT_DRIFT` × the selected network's RMS departure from OLS (training-row
+    fit) there; outputs that are OLS in both networks never drift.
+    """
+    before, after = _mean_prediction(selected, prob.x), _mean_prediction(refitted, prob.x)
+    with torch.no_grad():
+        ols = prob.intercept + prob.x @ prob.slope.T
+        w = prob.w[:, None] / prob.w.sum()
+        moved = ((after - before) ** 2 * w).sum(dim=0).sqrt()
+        departure = ((before - ols) ** 2 * w).sum(dim=0).sqrt()
+    return bool((moved > REFIT_DRIFT * departure).any())
 
 
 def _network(n_in: int, n_out: int, config: TrainingConfig,
@@ -751,6 +780,21 @@ def fit_model(samples: SampleSet, config: TrainingConfig, *,
     return model, report
 
 
+def online_config(config: TrainingConfig) -> TrainingConfig:
+    """``config`` as the on-line trainer runs it: no refit, no L-BFGS.
+
+    No refit: validation samples must stay unseen by every later warm start. No L-BFGS:
+    ``torch.optim`` imports ``torch._dynamo`` (about 70 MiB) into the trainer node.
+
+    Raises:
+        ConfigError: ``lbfgs_polish`` is not 0.
+    """
+    if config.lbfgs_polish:
+        raise ConfigError('training.lbfgs_polish: the on-line trainer does not polish with '
+                          'L-BFGS (its import costs ~70 MiB); use aero-sysid fit')
+    return replace(config, refit=False)
+
+
 class IncrementalTrainer:
     """On-line training for the trainer node: buffer samples, retrain within a time budget.
 
@@ -769,8 +813,7 @@ class IncrementalTrainer:
                  validation_block: int = 250) -> None:
         if validation_block < 2:
             raise ConfigError(f'validation_block must be >= 2 samples, got {validation_block}')
-        # No refit on-line: validation samples must stay unseen by every later warm start.
-        self.config = replace(config, refit=False)
+        self.config = config
         self.validation_block = int(validation_block)
         self.input_names = tuple(input_names)
         self.output_names = tuple(output_names)
@@ -778,6 +821,15 @@ class IncrementalTrainer:
         self._model: Optional[AeroModel] = None
         self._generator = torch.Generator().manual_seed(config.seed)
         self.last_report: Optional[TrainingReport] = None
+
+    @property
+    def config(self) -> TrainingConfig:
+        """The training settings of the next update (``refit`` always False)."""
+        return self._config
+
+    @config.setter
+    def config(self, config: TrainingConfig) -> None:
+        self._config = online_config(config)
 
     @property
     def model(self) -> Optional[AeroModel]:

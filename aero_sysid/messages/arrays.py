@@ -97,19 +97,6 @@ def rosbags_types(typestore: Any) -> MessageTypes:
                         t['std_msgs/msg/MultiArrayDimension'])
 
 
-def rclpy_types() -> MessageTypes:
-    """The std_msgs array classes of the ROS 2 Python message packages (imported lazily)."""
-    from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
-
-    def array(layout: Any, data: np.ndarray) -> Any:
-        msg = Float64MultiArray(layout=layout)
-        msg.data = data.tolist()
-        return msg
-
-    return MessageTypes(array, MultiArrayLayout, MultiArrayDimension)
-
-
-
 class ArraySerialiser:
     """CDR bytes of labelled arrays with fixed labels, without building a message per array.
 

@@ -32,6 +32,8 @@ FIELDS = {
     'geometry_msgs/msg/Vector3Stamped': ('vector.x', 'vector.y', 'vector.z'),
     'geometry_msgs/msg/WrenchStamped': ('wrench.force.x', 'wrench.force.y', 'wrench.force.z',
                                         'wrench.torque.x', 'wrench.torque.y', 'wrench.torque.z'),
+    'sensor_msgs/msg/Temperature': ('temperature',),
+    'sensor_msgs/msg/FluidPressure': ('fluid_pressure',),
 }
 JOINT_STATE = 'sensor_msgs/msg/JointState'
 ODOMETRY = 'nav_msgs/msg/Odometry'
@@ -45,6 +47,8 @@ _BODIES = {
     ODOMETRY: (85, (3, 4, 5, 6, 2, 43, 44, 45)),
     'geometry_msgs/msg/Vector3Stamped': (3, (0, 1, 2)),
     'geometry_msgs/msg/WrenchStamped': (6, (0, 1, 2, 3, 4, 5)),
+    'sensor_msgs/msg/Temperature': (2, (0,)),       # temperature, variance
+    'sensor_msgs/msg/FluidPressure': (2, (0,)),     # fluid_pressure, variance
 }
 _ENCAPSULATION = {b'\x00\x01': '<', b'\x00\x00': '>'}  # CDR_LE, CDR_BE
 _HEADER_BYTES = 4

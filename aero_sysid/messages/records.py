@@ -12,6 +12,7 @@ here, once, with :mod:`aero_sysid.messages.frames`.
 
 import math
 import operator
+import struct
 from typing import Any, NamedTuple, Sequence
 
 import numpy as np
@@ -19,7 +20,11 @@ import numpy as np
 from aero_sysid.errors import InvalidMessage
 from aero_sysid.messages import cdr, frames
 
-KINDS = ('imu', 'odom', 'controls', 'air_velocity', 'thrust')
+KINDS = ('imu', 'odom', 'controls', 'air_velocity', 'thrust', 'mass', 'static_temperature',
+         'static_pressure')
+# Slow, held streams (the value of the latest record applies; never interpolated or awaited).
+HELD_KINDS = ('mass', 'static_temperature', 'static_pressure')
+CELSIUS_TO_KELVIN = 273.15
 
 # Layout of Record.values per kind (controls: the required control names, in order).
 FIELDS = {
@@ -27,6 +32,9 @@ FIELDS = {
     'odom': ('altitude', 'u', 'v', 'w'),         # altitude MSL m; ground velocity m/s, FRD
     'air_velocity': ('u', 'v', 'w'),             # air-relative velocity m/s, FRD
     'thrust': ('X', 'Y', 'Z', 'L', 'M', 'N'),    # propulsive force N, moment N·m about CG, FRD
+    'mass': ('mass',),                           # kg (std_msgs/Float64: no stamp, see parse)
+    'static_temperature': ('temperature',),      # K (the message's °C converted)
+    'static_pressure': ('pressure',),            # Pa
 }
 
 NS_PER_S = 1_000_000_000
@@ -48,10 +56,16 @@ MESSAGE_TYPES = {
     'controls': cdr.JOINT_STATE,
     'air_velocity': 'geometry_msgs/msg/Vector3Stamped',
     'thrust': 'geometry_msgs/msg/WrenchStamped',
+    'mass': 'std_msgs/msg/Float64',
+    'static_temperature': 'sensor_msgs/msg/Temperature',
+    'static_pressure': 'sensor_msgs/msg/FluidPressure',
 }
 # The message fields each kind's record is built from, in order (controls: names, positions).
 _FIELDS = {kind: cdr.FIELDS[t] for kind, t in MESSAGE_TYPES.items() if t in cdr.FIELDS}
+_FIELDS['mass'] = ('data',)
 _GETTERS = {kind: operator.attrgetter(*names) for kind, names in _FIELDS.items()}
+_ONE_BY_ONE = ('controls',) + HELD_KINDS     # parsed message by message (low rate or no layout)
+_F64 = {b'\x00\x01': struct.Struct('<d'), b'\x00\x00': struct.Struct('>d')}  # CDR LE, BE
 _FLU_TO_FRD = np.diag(frames.FLU_TO_FRD)               # (3,) signs
 _SIGNS = {'imu': np.tile(_FLU_TO_FRD, 2), 'air_velocity': _FLU_TO_FRD,
           'thrust': np.tile(_FLU_TO_FRD, 2)}
@@ -65,13 +79,19 @@ def parse(kind: str, msg: Any, control_names: Sequence[str] = ()) -> Record:
     ``control_names`` are the JointState names the controls record must carry (in that order).
     Raises :class:`InvalidMessage` (and nothing else) for any unusable message: reasons
     'malformed', 'bad_stamp', 'zero_stamp', 'nan', 'zero_quaternion', 'joint_mismatch',
-    'missing_control'.
+    'missing_control', 'bad_air_data' (temperature <= 0 K or pressure <= 0), 'bad_mass' (<= 0).
+    A 'mass' message (std_msgs/Float64) has no header: its record's stamp is 0 and the caller
+    gives it one (the sampler: the newest stamp it has accepted, so it applies from then on).
     """
     _check_kind(kind)
     try:
-        stamp = msg.header.stamp
         numbers = ((msg.name, msg.position) if kind == 'controls'
                    else _GETTERS[kind](msg))
+        if kind in HELD_KINDS:     # one field: attrgetter gives the value itself
+            numbers = (numbers,)
+        if kind == 'mass':
+            return _record(kind, None, None, numbers, control_names)
+        stamp = msg.header.stamp
         return _record(kind, stamp.sec, stamp.nanosec, numbers, control_names)
     except InvalidMessage:
         raise
@@ -87,6 +107,11 @@ def parse_serialised(kind: str, data: bytes, control_names: Sequence[str] = ()) 
     """
     _check_kind(kind)
     try:
+        if kind == 'mass':
+            layout = _F64.get(bytes(data[:2]))
+            if layout is None:
+                raise ValueError(f'unknown CDR encapsulation {bytes(data[:2])!r}')
+            return _record(kind, None, None, layout.unpack_from(data, 4), control_names)
         sec, nanosec, numbers = cdr.read_fields(MESSAGE_TYPES[kind], data)
         return _record(kind, sec, nanosec, numbers, control_names)
     except InvalidMessage:
@@ -106,7 +131,7 @@ def parse_serialised_many(kind: str, data: Sequence[bytes], control_names: Seque
     messages one by one gives.
     """
     _check_kind(kind)
-    if kind == 'controls' or not data:
+    if kind in _ONE_BY_ONE or not data:
         return [_parse_or_reason(kind, d, control_names) for d in data]
     ok, sec, nanosec, numbers = cdr.read_many(MESSAGE_TYPES[kind], data)
     ok &= (sec >= 0) & (nanosec < NS_PER_S) & ((sec > 0) | (nanosec > 0))
@@ -139,7 +164,7 @@ def _check_kind(kind: str) -> None:
 def _record(kind: str, sec: Any, nanosec: Any, numbers: Any,
             control_names: Sequence[str]) -> Record:
     """The record of one message's stamp and fields (``numbers`` in the order of _FIELDS)."""
-    stamp = _stamp_ns(sec, nanosec)
+    stamp = 0 if kind == 'mass' else _stamp_ns(sec, nanosec)
     if kind == 'controls':
         names, positions = numbers
         return Record(kind, stamp, _joint_positions(names, positions, control_names))
@@ -148,7 +173,22 @@ def _record(kind: str, sec: Any, nanosec: Any, numbers: Any,
         if math.sqrt(float(values[:4] @ values[:4])) < frames.MIN_QUATERNION_NORM:
             raise InvalidMessage('zero_quaternion', 'pose.pose.orientation has zero norm')
         return Record(kind, stamp, values[4:] * _ODOM_SIGNS)
+    if kind in HELD_KINDS:
+        return _held_record(kind, stamp, values)
     return Record(kind, stamp, values * _SIGNS[kind])
+
+
+def _held_record(kind: str, stamp: int, values: np.ndarray) -> Record:
+    """Mass (kg), static temperature (°C in, K out) or static pressure (Pa), checked > 0."""
+    if kind == 'static_temperature':
+        values = values + CELSIUS_TO_KELVIN
+    if not values[0] > 0.0:
+        reason, what = (('bad_mass', 'mass') if kind == 'mass' else
+                        ('bad_air_data', 'temperature' if kind == 'static_temperature'
+                         else 'fluid_pressure'))
+        unit = {'mass': 'kg', 'temperature': 'K', 'fluid_pressure': 'Pa'}[what]
+        raise InvalidMessage(reason, f'{what} {values[0]:g} {unit} is not positive')
+    return Record(kind, stamp, values)
 
 
 def stamp_ns(stamp: Any) -> int:

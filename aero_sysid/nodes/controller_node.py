@@ -41,10 +41,11 @@ from aero_sysid.errors import InvalidMessage
 from aero_sysid.health import Health, OK, Rates, Status, summarise, WARN
 from aero_sysid.messages.arrays import decode, LabelledArray
 from aero_sysid.nodes.diagnostics import DiagnosticsPublisher
-from aero_sysid.nodes.parameters import NodeParameters, ParameterSpec, vehicle_from, VEHICLE_SPECS
+from aero_sysid.nodes.parameters import NodeParameters
 from aero_sysid.nodes.qos import OUTPUT_QOS, STATE_QOS
 from aero_sysid.nodes.startup import run_node
 from aero_sysid.nodes.state_input import StateInput
+from aero_sysid.parameters import ParameterSpec, vehicle_from, VEHICLE_SPECS
 from aero_sysid.sampling.sampler import SamplerConfig
 from aero_sysid.sampling.samples import Sample
 

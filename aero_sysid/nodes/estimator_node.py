@@ -3,7 +3,7 @@
 For every state sample the sampler completes it publishes, in this order:
 
 - ``derivatives`` (std_msgs/Float64MultiArray, 2-D, rows = coefficients, columns = inputs; first,
-  as the controllers' input) and ``coefficients`` (1-D labelled), as INTERFACE.md specifies, once
+  as the controllers' input) and ``coefficients`` (1-D labelled), as docs/interface.md says, once
   a model is loaded;
 - ``estimate_status`` (diagnostic_msgs/DiagnosticStatus): level OK for a valid estimate, WARN
   when the sample lies outside the training envelope (the numbers above are still published),
@@ -44,17 +44,17 @@ from aero_sysid.messages import cdr
 from aero_sysid.messages.arrays import ArraySerialiser
 from aero_sysid.messages.bagio import array_serialiser
 from aero_sysid.nodes.diagnostics import DiagnosticsPublisher
-from aero_sysid.nodes.parameters import (
-    NodeParameters,
+from aero_sysid.nodes.parameters import NodeParameters
+from aero_sysid.nodes.qos import MODEL_QOS, OUTPUT_QOS
+from aero_sysid.nodes.startup import run_node
+from aero_sysid.nodes.state_input import StateInput
+from aero_sysid.parameters import (
     ParameterSpec,
     sampler_config_from,
     SAMPLER_SPECS,
     vehicle_from,
     VEHICLE_SPECS,
 )
-from aero_sysid.nodes.qos import MODEL_QOS, OUTPUT_QOS
-from aero_sysid.nodes.startup import run_node
-from aero_sysid.nodes.state_input import StateInput
 from aero_sysid.sampling.samples import Sample
 
 STALE_AFTER_S = 1.0

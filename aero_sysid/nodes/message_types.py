@@ -8,9 +8,12 @@ import importlib
 import re
 from typing import Any
 
+import numpy as np
 from rclpy.serialization import deserialize_message, serialize_message
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
 
 from aero_sysid.errors import AeroSysidError
+from aero_sysid.messages.arrays import MessageTypes
 from aero_sysid.messages.bagio import TYPESTORE
 
 _PACKAGE = re.compile(r'[a-z][a-z0-9_]*')     # ROS package names (REP 144)
@@ -61,3 +64,13 @@ def to_rclpy(msg: Any) -> Any:
 def from_rclpy(msg: Any) -> Any:
     """Convert an rclpy message to the equivalent rosbags typestore message."""
     return TYPESTORE.deserialize_cdr(serialize_message(msg), type_name(type(msg)))
+
+
+def rclpy_types() -> MessageTypes:
+    """The std_msgs array classes of the ROS 2 Python message packages."""
+    def array(layout: Any, data: np.ndarray) -> Any:
+        msg = Float64MultiArray(layout=layout)
+        msg.data = data.tolist()
+        return msg
+
+    return MessageTypes(array, MultiArrayLayout, MultiArrayDimension)

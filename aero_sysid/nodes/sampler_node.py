@@ -12,19 +12,20 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
 from aero_sysid.health import Health, Rates, Status, summarise
-from aero_sysid.messages.arrays import encode, rclpy_types
+from aero_sysid.messages.arrays import encode
 from aero_sysid.messages.sample_arrays import sample_array
 from aero_sysid.nodes.diagnostics import DiagnosticsPublisher
-from aero_sysid.nodes.parameters import (
-    NodeParameters,
-    sampler_config_from,
-    SAMPLER_SPECS,
-    vehicle_from,
-    VEHICLE_SPECS,
-)
+from aero_sysid.nodes.message_types import rclpy_types
+from aero_sysid.nodes.parameters import NodeParameters
 from aero_sysid.nodes.qos import SAMPLES_QOS
 from aero_sysid.nodes.startup import run_node
 from aero_sysid.nodes.state_input import StateInput
+from aero_sysid.parameters import (
+    sampler_config_from,
+    TRAINING_SAMPLER_SPECS,
+    vehicle_from,
+    VEHICLE_SPECS,
+)
 from aero_sysid.sampling.samples import Sample
 
 STALE_AFTER_S = 1.0
@@ -35,7 +36,7 @@ class SamplerNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('sampler', **kwargs)
-        self._params = NodeParameters(self, VEHICLE_SPECS + SAMPLER_SPECS,
+        self._params = NodeParameters(self, VEHICLE_SPECS + TRAINING_SAMPLER_SPECS,
                                       checks=(vehicle_from, sampler_config_from),
                                       on_change=self._on_parameters)
         values = self._params.values()

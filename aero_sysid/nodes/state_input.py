@@ -13,7 +13,7 @@ per topic and each topic's stamp delay feed a :class:`~aero_sysid.health.StampMo
 arrival of usable messages a :class:`~aero_sysid.health.SourceWatch` (which topics went silent).
 """
 
-from collections import Counter
+from collections import Counter, deque
 from functools import partial
 import time
 from typing import Callable, Optional
@@ -22,6 +22,7 @@ from geometry_msgs.msg import Vector3Stamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import JumpThreshold, ROSClock, TimeJump
 from rclpy.duration import Duration
+from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 
@@ -38,6 +39,11 @@ STATE_TYPES = {'imu': Imu, 'odom': Odometry, 'controls': JointState,
 _TRAFFIC_PREFIXES = ('accepted_', 'ignored_')
 _TRAFFIC_KEYS = ('samples', 'resets')
 _ACCEPTED = {kind: f'accepted_{kind}' for kind in STATE_TYPES}
+# Overload protection (see StateInput._on_message): messages queued at most, the largest share
+# of the time spent processing them once behind, and the processing burst allowed before that.
+BACKLOG = STATE_QOS.depth * len(STATE_TYPES)
+BUSY_FRACTION = 0.5
+BURST_S = 0.05
 
 
 class StateInput:
@@ -67,9 +73,14 @@ class StateInput:
         # Receive time for the stamp delay: the system clock unless sim time drives the node's
         # clock (reading it through rclpy costs ~3 µs a message); kept current on clock change.
         self._sim_time = self._uses_sim_time()
-        self._subs = [node.create_subscription(cls, kind, partial(self._on_message, kind),
-                                               STATE_QOS, raw=True)
-                      for kind, cls in STATE_TYPES.items()]
+        # Messages taken but not processed yet (only while the node is behind), and the
+        # processing time (s) the node may still spend before it must let the executor catch up.
+        self._backlog: deque[tuple[str, bytes]] = deque()
+        self._credit_s = BURST_S
+        self._credit_at = time.perf_counter()
+        self._subs = {kind: node.create_subscription(cls, kind, partial(self._on_message, kind),
+                                                     STATE_QOS, raw=True)
+                      for kind, cls in STATE_TYPES.items()}
         self._jump = self._clock.create_jump_callback(
             JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1),
                           on_clock_change=True),
@@ -91,6 +102,47 @@ class StateInput:
         return [self.stamps.status(name), self.sources.status(name)]
 
     def _on_message(self, kind: str, data: bytes) -> None:
+        """Subscription callback: queue this message and those of ``kind`` waiting; process.
+
+        rclpy's EventsExecutor queues one event per arriving message, in C++ and without bound,
+        and each event takes at most one message: while the node is slower than its input the
+        queue grows forever (about 100 bytes a message). So the callback takes every message
+        waiting (their events then find nothing and cost microseconds) into a backlog of at most
+        :data:`BACKLOG` messages (the oldest dropped and counted 'input_overflow'), and spends at
+        most :data:`BUSY_FRACTION` of the time processing it (a burst of :data:`BURST_S` first,
+        so a node that keeps up never waits): the rest of the time empties the executor's queue.
+        """
+        backlog = self._backlog
+        backlog.append((kind, data))
+        sub = self._subs[kind]
+        try:
+            for _ in range(STATE_QOS.depth):
+                with sub.handle:
+                    taken = sub.handle.take_message(sub.msg_type, True)
+                if taken is None:
+                    break
+                backlog.append((kind, taken[0]))
+        except InvalidHandle:       # destroyed meanwhile (the node is shutting down)
+            return
+        dropped = len(backlog) - BACKLOG
+        if dropped > 0:
+            for _ in range(dropped):
+                backlog.popleft()
+            warning = self._health.count('input_overflow', 'the node is behind its input; '
+                                         f'the oldest {dropped} queued messages dropped',
+                                         n=dropped)
+            if warning:
+                self._node.get_logger().warning(warning)
+        now = time.perf_counter()
+        credit = min(BURST_S, self._credit_s + (now - self._credit_at) * BUSY_FRACTION)
+        while backlog and credit > 0.0:
+            self._add(*backlog.popleft())
+            end = time.perf_counter()
+            credit -= end - now
+            now = end
+        self._credit_s, self._credit_at = credit, now
+
+    def _add(self, kind: str, data: bytes) -> None:
         sampler = self.sampler
         counters = sampler.counters
         accepted = counters.get(_ACCEPTED[kind], 0)

@@ -23,14 +23,15 @@ from aero_sysid.errors import CheckpointError, ConfigError, InvalidMessage
 from aero_sysid.health import Health, Rates, Status, summarise
 from aero_sysid.identification.checkpoint import load_model, model_to_bytes, save_model
 from aero_sysid.identification.model import AeroModel
-from aero_sysid.identification.training import IncrementalTrainer
+from aero_sysid.identification.training import IncrementalTrainer, online_config
+from aero_sysid.identification.training_parameters import training_config_from, TRAINING_SPECS
 from aero_sysid.messages.arrays import decode
 from aero_sysid.messages.sample_arrays import sample_from_array
 from aero_sysid.nodes.diagnostics import DiagnosticsPublisher
-from aero_sysid.nodes.parameters import NodeParameters, ParameterSpec, SAMPLER_SPECS
+from aero_sysid.nodes.parameters import NodeParameters
 from aero_sysid.nodes.qos import MODEL_QOS, SAMPLES_QOS
 from aero_sysid.nodes.startup import run_node
-from aero_sysid.nodes.training_parameters import training_config_from, TRAINING_SPECS
+from aero_sysid.parameters import ParameterSpec, SAMPLER_SPECS
 from aero_sysid.sampling.samples import SampleSet
 
 STALE_AFTER_S = 5.0
@@ -39,7 +40,7 @@ TRAINER_SPECS = (
     _NAMES['sampler.inputs'], _NAMES['sampler.coefficients'],
     ParameterSpec('buffer_size', 20000, 'samples kept for training (crowded envelope cells '
                   'are thinned first)', minimum=10, read_only=True),
-    ParameterSpec('update_period', 2.0, 'seconds between two training updates', minimum=0.05),
+    ParameterSpec('update_period', 1.0, 'seconds between two training updates', minimum=0.05),
     ParameterSpec('time_budget', 0.5, 'optimisation time per update, s', minimum=0.01),
     ParameterSpec('min_samples', 500, 'samples buffered before the first model', minimum=1),
     ParameterSpec('checkpoint', '', "file each new model is written to; '' = none",
@@ -55,7 +56,7 @@ class TrainerNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('trainer', **kwargs)
         self._params = NodeParameters(self, TRAINER_SPECS + TRAINING_SPECS,
-                                      checks=(training_config_from,),
+                                      checks=(lambda v: online_config(training_config_from(v)),),
                                       on_change=self._on_parameters)
         values = self._params.values()
         self._names = (tuple(values['sampler.inputs']), tuple(values['sampler.coefficients']))

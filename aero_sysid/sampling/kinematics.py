@@ -6,7 +6,9 @@ these same functions.
 
 Forces: the accelerometer at the centre of gravity reads the specific force f (non-gravitational
 acceleration), so the external non-gravitational force is m·f and no attitude is needed; the
-propulsive force, when known, is subtracted to leave the aerodynamic force. Moments: Euler's
+propulsive force, when known, is subtracted to leave the aerodynamic force. A sensor away from
+the CG is corrected to it (:func:`specific_force_at_cg`, :func:`air_velocity_at_cg`); the body
+rates are the same everywhere on a rigid body and need no correction. Moments: Euler's
 equations I·ω̇ + ω × (I·ω) with the inertia matrix [[Ixx, 0, -Ixz], [0, Iyy, 0], [-Ixz, 0, Izz]],
 minus the propulsive moment.
 """
@@ -32,6 +34,38 @@ def air_data(velocity_air: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
         sine = np.minimum(np.maximum(v / airspeed, -1.0), 1.0)
         beta = np.where(airspeed > 0.0, np.arcsin(sine), 0.0)
     return airspeed, alpha, beta
+
+
+def air_velocity_at_cg(velocity_sensor: np.ndarray, rates: np.ndarray, position: np.ndarray,
+                       upwash: float = 1.0) -> np.ndarray:
+    """Air-relative velocity (N, 3) of the CG from that measured at a sensor, body FRD (m/s).
+
+    ``velocity_sensor`` (N, 3): as the sensor reports it, whose flow angle of attack is
+    ``upwash`` × the local one (a vane ahead of the wing); ``rates`` (N, 3) rad/s;
+    ``position`` (3,): the sensor relative to the CG, FRD (m). The local angle is
+    atan2(w, u) / ``upwash`` (airspeed and sideslip kept), then the rotation-induced flow is
+    removed: v_cg = v_sensor − ω × r.
+    """
+    v = np.array(velocity_sensor, dtype=float)
+    if upwash != 1.0:
+        airspeed, alpha, beta = air_data(v)
+        alpha = alpha / upwash
+        v = np.stack([airspeed * np.cos(beta) * np.cos(alpha), airspeed * np.sin(beta),
+                      airspeed * np.cos(beta) * np.sin(alpha)], axis=-1)
+    return v - np.cross(np.asarray(rates, dtype=float), np.asarray(position, dtype=float))
+
+
+def specific_force_at_cg(specific_force: np.ndarray, rates: np.ndarray, rates_dot: np.ndarray,
+                         position: np.ndarray) -> np.ndarray:
+    """Specific force (N, 3) at the CG from an accelerometer at ``position``, body FRD (m/s²).
+
+    f_cg = f_imu − ω̇ × r − ω × (ω × r), with ``rates`` ω (N, 3) rad/s, ``rates_dot`` ω̇ (N, 3)
+    rad/s² and ``position`` r (3,) the IMU relative to the CG (m).
+    """
+    w = np.asarray(rates, dtype=float)
+    r = np.broadcast_to(np.asarray(position, dtype=float), w.shape)
+    return (np.asarray(specific_force, dtype=float) - np.cross(rates_dot, r)
+            - np.cross(w, np.cross(w, r)))
 
 
 def dynamic_pressure(density: 'float | np.ndarray', airspeed: np.ndarray) -> np.ndarray:
@@ -98,16 +132,20 @@ def rigid_body_moment(vehicle: Vehicle, rates: np.ndarray,
 
 def aerodynamic_force_moment(vehicle: Vehicle, *, specific_force: np.ndarray,
                              rates: np.ndarray, rates_dot: np.ndarray,
-                             thrust: Optional[np.ndarray] = None
+                             thrust: Optional[np.ndarray] = None,
+                             mass: Optional[np.ndarray] = None
                              ) -> tuple[np.ndarray, np.ndarray]:
     """Aerodynamic force (N, 3) in N and moment (N, 3) in N·m about the CG, body FRD.
 
     ``specific_force`` (N, 3) m/s² at the CG; ``rates``, ``rates_dot`` as in
     :func:`rigid_body_moment`; ``thrust`` (N, 6): propulsive force X, Y, Z (N) and moment L, M, N
-    (N·m) about the CG, FRD, or None (the result is then the net force and moment).
+    (N·m) about the CG, FRD, or None (the result is then the net force and moment). ``mass``
+    (N,) kg: the current mass (default the vehicle's); the inertia scales with it (constant
+    radii of gyration).
     """
-    force = vehicle.mass * np.asarray(specific_force, dtype=float)
-    moment = rigid_body_moment(vehicle, rates, rates_dot)
+    scale = 1.0 if mass is None else np.asarray(mass, dtype=float)[..., None] / vehicle.mass
+    force = vehicle.mass * scale * np.asarray(specific_force, dtype=float)
+    moment = scale * rigid_body_moment(vehicle, rates, rates_dot)
     if thrust is not None:
         thrust = np.asarray(thrust, dtype=float)
         force = force - thrust[..., :3]

@@ -9,19 +9,21 @@ The pipeline: :mod:`~aero_sysid.messages.records` (validation, FLU → FRD) →
 :attr:`CoefficientSampler.counters` under its reason, never raised.
 """
 
+from bisect import bisect_right
 from collections import Counter
 from dataclasses import dataclass, replace
 import itertools
 import math
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Callable, Iterable, Iterator, Mapping, Optional, Sequence
+from typing import Any, Callable, Collection, Iterable, Iterator, Mapping, Optional, Sequence
 
 import numpy as np
 
 from aero_sysid.errors import BagError, ConfigError, InvalidMessage
 from aero_sysid.messages.bagio import bag_topics, read_messages
 from aero_sysid.messages.records import (
+    HELD_KINDS,
     JumpDetector,
     KINDS,
     NS_PER_S,
@@ -31,24 +33,40 @@ from aero_sysid.messages.records import (
     Record,
     StampGuard,
 )
+from aero_sysid.messages.topics import find_topic, state_topics, TopicNames
 from aero_sysid.sampling import kinematics
 from aero_sysid.sampling.alignment import AlignedState, INTERPOLATIONS, StampAligner
-from aero_sysid.sampling.atmosphere import GRAVITY
+from aero_sysid.sampling.atmosphere import density_from_air_data, GRAVITY
 from aero_sysid.sampling.differentiation import MODES, StreamingDifferentiator
+from aero_sysid.sampling.rates import stream_periods
 from aero_sysid.sampling.samples import (
     ALL_COEFFICIENTS,
     CONTROL_INPUTS,
     DEFAULT_COEFFICIENTS,
     DEFAULT_INPUTS,
+    FLAG_AIR_DATA,
+    FLAG_AIR_VELOCITY,
+    FLAG_MASS,
+    FLAG_THRUST,
     KINEMATIC_INPUTS,
     Sample,
     SampleSet,
 )
-from aero_sysid.sampling.vehicle import Vehicle
+from aero_sysid.sampling.vehicle import SensorGeometry, Vehicle
 
 DEFAULT_TOPICS = {kind: kind for kind in KINDS}
 CHUNK = 4096   # messages a bag is sampled by at a time (add_many)
 _ACCEPTED = {kind: f'accepted_{kind}' for kind in KINDS}   # counter keys
+# Offline (fit, samples, inspect) defaults of the settings a parameter file does not set: the
+# centred differentiator over 0.08 s (9 samples at 100 Hz, as the training default) and a largest
+# gap of 2.5 periods of the slowest aligned stream (one lost record is bridged, two are not),
+# both resolved from the bag's measured rates (:meth:`SamplerConfig.resolved`).
+OFFLINE_DEFAULTS: Mapping[str, Any] = MappingProxyType(
+    {'differentiator': 'centred', 'window_s': 0.08, 'gap_periods': 2.5})
+# A setting the file gives explicitly keeps its meaning: window (samples) or max_gap (s) set in
+# the file switch the corresponding seconds/periods default off.
+_SUPERSEDES = {'window_s': ('window', 'window_s'), 'gap_periods': ('max_gap', 'gap_periods'),
+               'differentiator': ('differentiator',)}
 
 
 @dataclass(frozen=True)
@@ -70,6 +88,11 @@ class SamplerConfig:
     ``min_dynamic_pressure`` (Pa), or beyond ``max_alpha``/``max_beta``, are dropped; so are IMU
     messages whose specific force exceeds ``max_specific_force`` (m/s², a glitch no airframe
     survives; only checked when computing coefficients, which use it).
+    ``window_s`` (s, > 0) and ``gap_periods`` (> 0) state the window and the largest gap
+    relative to the recorder instead: the window spanning ``window_s`` at the measured IMU rate
+    (odd, at least ``order + 2`` samples) and ``max_gap`` = ``gap_periods`` × the median period
+    of the slowest aligned stream; 0 (the default) uses ``window``/``max_gap`` as given. A config
+    using either is resolved with :meth:`resolved` from the measured rates before sampling.
     ``with_coefficients=False``: inputs only (differentiation only if 'alpha_dot_hat' is an input).
     ``use_air_velocity``/``use_thrust``: require the optional topic (True), ignore it (False), or
     use it from its first message on (None). With None and coefficients, the first ``max_gap``
@@ -97,6 +120,8 @@ class SamplerConfig:
     with_coefficients: bool = True
     use_air_velocity: Optional[bool] = None
     use_thrust: Optional[bool] = None
+    window_s: float = 0.0
+    gap_periods: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ('inputs', 'coefficients'):
@@ -123,12 +148,15 @@ class SamplerConfig:
                               f'got {self.window}')
         positive = ('max_gap', 'max_future', 'max_wait', 'jump_threshold', 'min_airspeed',
                     'max_alpha', 'max_beta', 'max_specific_force')
-        for name in positive + ('min_dynamic_pressure',):
+        for name in positive + ('min_dynamic_pressure', 'window_s', 'gap_periods'):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or isinstance(value, bool) \
                     or not math.isfinite(value) or value < 0 or (name in positive and value == 0):
                 raise ConfigError(f'sampler.{name} must be a finite number > 0'
                                   f'{" (or 0)" if name not in positive else ""}, got {value!r}')
+        if 0.0 < self.gap_periods < 1.0:
+            raise ConfigError('sampler.gap_periods must be >= 1 (a gap is at least one period), '
+                              f'got {self.gap_periods!r}')
         if self.max_alpha > math.pi or self.max_beta > math.pi / 2:
             raise ConfigError('sampler.max_alpha must be <= pi and sampler.max_beta <= pi/2')
         for name in ('with_coefficients', 'use_air_velocity', 'use_thrust'):
@@ -147,6 +175,60 @@ class SamplerConfig:
     def differentiates(self) -> bool:
         """Whether samples need ṗ, q̇, ṙ or α̇ (and so carry the differentiator's delay)."""
         return self.with_coefficients or 'alpha_dot_hat' in self.inputs
+
+    @property
+    def needs_rates(self) -> bool:
+        """Whether ``window_s``/``gap_periods`` wait to be resolved from measured rates."""
+        return self.window_s > 0.0 or self.gap_periods > 0.0
+
+    def resolved(self, periods: Mapping[str, float]) -> 'SamplerConfig':
+        """This config with ``window``/``max_gap`` in samples/s for the measured ``periods``.
+
+        ``periods``: kind → median period (s) of each stream the sampler aligns ('imu' needed;
+        the held air-data and mass streams are never interpolated, so they do not count).
+        ``max_wait`` is raised to ``max_gap`` if it is shorter. Raises ConfigError without an IMU
+        period.
+        """
+        if not self.needs_rates:
+            return self
+        imu = periods.get('imu')
+        if imu is None or not math.isfinite(imu) or imu <= 0.0:
+            raise ConfigError('sampler.window_s/gap_periods: the IMU rate is unknown (fewer than '
+                              'two IMU messages)')
+        changes: dict[str, Any] = {'window_s': 0.0, 'gap_periods': 0.0}
+        if self.window_s > 0.0:
+            half = int(round(self.window_s / (2.0 * imu)))
+            changes['window'] = max(2 * half + 1, self.order + 2 + (self.order + 1) % 2)
+        if self.gap_periods > 0.0:
+            slowest = max(p for k, p in periods.items()
+                          if k not in HELD_KINDS and math.isfinite(p))
+            changes['max_gap'] = self.gap_periods * slowest
+            changes['max_wait'] = max(self.max_wait, changes['max_gap'])
+        return replace(self, **changes)
+
+
+def offline_config(config: SamplerConfig, explicit: Collection[str]) -> SamplerConfig:
+    """``config`` with :data:`OFFLINE_DEFAULTS` for what the parameter file does not set.
+
+    ``explicit``: the ``sampler.*`` names (without the prefix) the file sets; setting ``window``
+    keeps the window in samples, setting ``max_gap`` keeps the gap in seconds.
+    """
+    changes = {name: value for name, value in OFFLINE_DEFAULTS.items()
+               if not any(k in explicit for k in _SUPERSEDES[name])}
+    return replace(config, **changes) if changes else config
+
+
+def _optional_streams(config: SamplerConfig) -> dict[str, Optional[bool]]:
+    """Optional aligned kind → required (True), ignored (False) or used once seen (None)."""
+    return {'air_velocity': config.use_air_velocity,
+            'thrust': config.use_thrust if config.with_coefficients else False}
+
+
+def used_kinds(config: SamplerConfig) -> frozenset[str]:
+    """The message kinds a sampler with ``config`` uses (others are counted as ignored)."""
+    optional = _optional_streams(config)
+    return frozenset({'imu', 'odom', *(['controls'] if config.control_names else []),
+                      *(k for k, use in optional.items() if use is not False), *HELD_KINDS})
 
 
 def _check_names(field: str, names: tuple[str, ...], known: tuple[str, ...]) -> None:
@@ -167,21 +249,35 @@ class _AirData:
     alpha: float         # rad
     beta: float          # rad
     dynamic_pressure: float  # Pa
+    flags: int           # FLAG_AIR_VELOCITY, FLAG_AIR_DATA of the sample
 
 
 class CoefficientSampler:
     """Streaming inverse kinematics over duck-typed ROS messages.
 
     Feed every message with :meth:`add` (kind: 'imu', 'odom', 'controls', 'air_velocity',
-    'thrust'); it returns the samples that became complete, in stamp order. Faults are counted
+    'thrust', 'mass', 'static_temperature', 'static_pressure'); it returns the samples that
+    became complete, in stamp order. The held streams (mass, static air data) are never waited
+    for: a sample uses the latest record stamped at or before it (a mass message, which has no
+    stamp, is stamped with the newest stamp accepted before it, so it applies from its arrival,
+    which in a bag is its log time, on) and, before the first, the vehicle file's mass and
+    density. With a mass record the inertia scales with the mass (constant radii of gyration).
+    ``geometry`` corrects for an IMU and an air-data sensor away from the centre of gravity
+    (:func:`~aero_sysid.sampling.kinematics.specific_force_at_cg`,
+    :func:`~aero_sysid.sampling.kinematics.air_velocity_at_cg`). Faults are counted
     in :attr:`counters` (reason → count; also 'accepted_<kind>', 'ignored_<kind>', 'samples',
     'resets') with the latest message per reason in :attr:`last_detail`, and the rejected
     messages per topic in :attr:`rejections` ((kind, reason) → count).
     """
 
-    def __init__(self, vehicle: Vehicle, config: SamplerConfig = SamplerConfig()) -> None:
+    def __init__(self, vehicle: Vehicle, config: SamplerConfig = SamplerConfig(),
+                 geometry: SensorGeometry = SensorGeometry()) -> None:
+        if config.needs_rates:
+            raise ConfigError('sampler.window_s/gap_periods are set: resolve them from the '
+                              'measured rates first (SamplerConfig.resolved)')
         self.vehicle = vehicle
         self.config = config
+        self.geometry = geometry
         self.input_names: tuple[str, ...] = config.inputs
         self.coefficient_names: tuple[str, ...] = (
             config.coefficients if config.with_coefficients else ())
@@ -192,10 +288,11 @@ class CoefficientSampler:
         self._rejections: Counter[tuple[str, str]] = Counter()
         self.rejections: Mapping[tuple[str, str], int] = MappingProxyType(self._rejections)
         self._controls = config.control_names
-        optional = {'air_velocity': config.use_air_velocity,
-                    'thrust': config.use_thrust if config.with_coefficients else False}
+        optional = _optional_streams(config)
         required = ['odom'] + (['controls'] if self._controls else [])
-        self._kinds = {'imu', *required, *(k for k, use in optional.items() if use is not False)}
+        self._kinds = set(used_kinds(config))
+        self._held: dict[str, list[tuple[int, float]]] = {k: [] for k in HELD_KINDS}
+        self._newest: Optional[int] = None     # newest stamp accepted since the last reset
         self._guard = StampGuard(int(round(config.max_future * NS_PER_S)))
         self._jumps = JumpDetector(int(round(config.jump_threshold * NS_PER_S)),
                                    int(round(config.max_gap * NS_PER_S)))
@@ -288,6 +385,13 @@ class CoefficientSampler:
         except InvalidMessage as exc:
             self._reject(kind, exc)
             return []
+        if kind == 'mass':
+            if self._newest is None:
+                self._drop('early_mass', 'mass: arrived before any stamped message; the vehicle '
+                           'file mass applies until the next one')
+                self._rejections[(kind, 'early_mass')] += 1
+                return []
+            return self._accept(record._replace(stamp_ns=self._newest))
         try:
             self._guard.check(kind, record.stamp_ns)
         except InvalidMessage as exc:
@@ -329,6 +433,9 @@ class CoefficientSampler:
         self._clear()
 
     def _clear(self) -> None:
+        for history in self._held.values():
+            history.clear()
+        self._newest = None
         self._jumps.release()
         self._count_strays()
         self._aligner.reset()
@@ -356,8 +463,19 @@ class CoefficientSampler:
                                  f'{magnitude:.1f} m/s² > {self.config.max_specific_force:g}')
 
     def _accept(self, record: Record) -> list[Sample]:
-        self._guard.accept(record.kind, record.stamp_ns)
         self._counters[_ACCEPTED[record.kind]] += 1
+        if record.kind in HELD_KINDS:
+            history = self._held[record.kind]
+            if record.kind != 'mass' or not history or history[-1][0] < record.stamp_ns:
+                history.append((record.stamp_ns, float(record.values[0])))
+            else:     # two mass messages between stamped ones: the later one applies
+                history[-1] = (record.stamp_ns, float(record.values[0]))
+            if record.kind != 'mass':
+                self._guard.accept(record.kind, record.stamp_ns)
+            return []
+        self._guard.accept(record.kind, record.stamp_ns)
+        self._newest = (record.stamp_ns if self._newest is None
+                        else max(self._newest, record.stamp_ns))
         states = self._aligner.add(record)
         if not states:
             return []
@@ -416,12 +534,43 @@ class CoefficientSampler:
         if not states:
             return []
         odom = np.array([s.values['odom'] for s in states])                      # (M, 4)
+        measured = np.array(['air_velocity' in s.values for s in states])
         velocity = np.array([s.values['air_velocity'] if 'air_velocity' in s.values
                              else s.values['odom'][1:4] for s in states])        # (M, 3)
+        if measured.any() and not self.geometry.is_identity:
+            rates = np.array([s.values['imu'][:3] for s in states])
+            velocity[measured] = kinematics.air_velocity_at_cg(
+                velocity[measured], rates[measured], np.array(self.geometry.air_data_frd),
+                self.geometry.upwash)
         airspeed, alpha, beta = kinematics.air_data(velocity)
-        qbar = kinematics.dynamic_pressure(self.vehicle.density(odom[:, 0]), airspeed)
+        density = np.broadcast_to(self.vehicle.density(odom[:, 0]), airspeed.shape)
+        flags = np.where(measured, FLAG_AIR_VELOCITY, 0)
+        if self.vehicle.air_density == 0.0 and self._held['static_pressure'] \
+                and self._held['static_temperature']:
+            stamps = np.array([s.stamp_ns for s in states])
+            rho = density_from_air_data(self._held_at('static_pressure', stamps),
+                                        self._held_at('static_temperature', stamps))
+            have = np.isfinite(rho)
+            density = np.where(have, rho, density)
+            flags = flags | np.where(have, FLAG_AIR_DATA, 0)
+        qbar = kinematics.dynamic_pressure(density, airspeed)
         return [_AirData(*a) for a in zip(airspeed.tolist(), alpha.tolist(), beta.tolist(),
-                                          qbar.tolist())]
+                                          qbar.tolist(), flags.tolist())]
+
+    def _held_at(self, kind: str, stamps_ns: np.ndarray) -> np.ndarray:
+        """The held stream's latest value at or before each stamp (NaN before its first)."""
+        history = self._held[kind]
+        at = np.array([t for t, _ in history])
+        values = np.append(np.array([v for _, v in history]), np.nan)
+        index = np.searchsorted(at, stamps_ns, side='right') - 1
+        return values[np.where(index >= 0, index, -1)]
+
+    def _prune_held(self, before_ns: int) -> None:
+        """Forget held records no sample at or after ``before_ns`` can use."""
+        for history in self._held.values():
+            keep = bisect_right([t for t, _ in history], before_ns) - 1
+            if keep > 0:
+                del history[:keep]
 
     def _limit(self, air: _AirData) -> Optional[tuple[str, str]]:
         c = self.config
@@ -450,6 +599,14 @@ class CoefficientSampler:
                        else np.array([d for _, d in ready if d is not None]))
         airspeed = np.array([a.airspeed for a in air])
         alpha = np.array([a.alpha for a in air])
+        flags = np.array([a.flags for a in air])
+        stamps = np.array([s.stamp_ns for s in states])
+        mass = None
+        if self._held['mass']:
+            mass = self._held_at('mass', stamps)
+            flags |= np.where(np.isfinite(mass), FLAG_MASS, 0)
+            mass = np.where(np.isfinite(mass), mass, self.vehicle.mass)
+        self._prune_held(int(stamps[-1]))
         controls = np.array([s.values['controls'] for s in states]) if self._controls else None
         inputs = kinematics.model_inputs(
             self.input_names, self.vehicle, airspeed=airspeed, alpha=alpha,
@@ -464,9 +621,13 @@ class CoefficientSampler:
             for i, s in enumerate(states):
                 if 'thrust' in s.values:
                     thrust[i] = s.values['thrust']
+                    flags[i] |= FLAG_THRUST
+            if any(self.geometry.imu_position):
+                specific_force = kinematics.specific_force_at_cg(
+                    specific_force, rates, derivatives[:, :3], np.array(self.geometry.imu_frd))
             force, moment = kinematics.aerodynamic_force_moment(
                 self.vehicle, specific_force=specific_force, rates=rates,
-                rates_dot=derivatives[:, :3], thrust=thrust)
+                rates_dot=derivatives[:, :3], thrust=thrust, mass=mass)
             coefficients = kinematics.coefficients(
                 self.coefficient_names, self.vehicle, force=force, moment=moment, alpha=alpha,
                 dynamic_pressure=np.array([a.dynamic_pressure for a in air]))
@@ -480,7 +641,8 @@ class CoefficientSampler:
                            'input or coefficient')
                 continue
             out.append(Sample(state.stamp_ns / NS_PER_S, inputs[i],
-                              None if coefficients is None else coefficients[i], state.stamp_ns))
+                              None if coefficients is None else coefficients[i], state.stamp_ns,
+                              int(flags[i])))
         self._counters['samples'] += len(out)
         return out
 
@@ -504,42 +666,54 @@ def bag_samples(path: 'str | Path', sampler: CoefficientSampler,
 
 def sample_bag(path: 'str | Path', vehicle: Vehicle, config: SamplerConfig = SamplerConfig(),
                topics: Optional[Mapping[str, str]] = None, *,
-               counters: Optional[dict[str, int]] = None) -> SampleSet:
+               names: TopicNames = TopicNames(),
+               counters: Optional[dict[str, int]] = None,
+               geometry: SensorGeometry = SensorGeometry()) -> SampleSet:
     """Sample a recorded bag offline: every message through a :class:`CoefficientSampler`.
 
     The messages are read as their CDR bytes and sampled in chunks
     (:meth:`CoefficientSampler.add_many`: the samples of adding them one by one).
 
     ``topics`` maps a kind ('imu', 'odom', 'controls', 'air_velocity', 'thrust') to its topic
-    name in the bag (default: the kind). The imu and odom topics, and controls when the inputs
-    name a control, must be in the bag. Unless ``config`` says otherwise, the optional
-    air_velocity and thrust topics are used exactly when the bag has them. ``counters``, when
-    given, receives the sampler's counters. Returns the samples in stamp order
+    name (default: the kind), which ``names`` resolves as a node would (namespace, remaps) to
+    the bag's topic (:mod:`~aero_sysid.messages.topics`: ``/imu`` and ``imu`` in a bag are the
+    same). The imu and odom topics, and controls when the inputs name a control, must be in the
+    bag, and every topic read must have its kind's type. Unless ``config`` says otherwise, the
+    optional air_velocity and thrust topics are used exactly when the bag has them; topics the
+    sampler does not use are not read. ``counters``, when
+    given, receives the sampler's counters. A ``config`` with ``window_s``/``gap_periods`` is
+    resolved from the bag's measured rates (:func:`~aero_sysid.sampling.rates.stream_periods`);
+    ``geometry`` places the sensors (:class:`CoefficientSampler`); the mass and static air-data
+    topics are used when the bag has them. Returns the samples in stamp order
     (``coefficient_names`` is empty when ``config.with_coefficients`` is False).
 
     Raises:
         ConfigError: ``topics`` names an unknown kind.
         BagError: the bag cannot be read, lacks a required topic, or yields no sample.
     """
-    names = dict(DEFAULT_TOPICS)
+    wanted = dict(DEFAULT_TOPICS)
     for kind, topic in (topics or {}).items():
-        if kind not in names:
+        if kind not in wanted:
             raise ConfigError(f'topics: unknown kind {kind!r} '
                               f'(expected one of {", ".join(KINDS)})')
-        names[kind] = topic
+        wanted[kind] = topic
     present = bag_topics(path)
     if config.use_air_velocity is None:
-        config = replace(config, use_air_velocity=names['air_velocity'] in present)
+        config = replace(config, use_air_velocity=find_topic(
+            path, names.resolve(wanted['air_velocity']), present) is not None)
     if config.use_thrust is None:
-        config = replace(config, use_thrust=names['thrust'] in present)
+        config = replace(config, use_thrust=find_topic(
+            path, names.resolve(wanted['thrust']), present) is not None)
     require = ['imu', 'odom'] + (['controls'] if config.control_names else [])
     require += ['air_velocity'] if config.use_air_velocity else []
     require += ['thrust'] if config.use_thrust and config.with_coefficients else []
-    kind_of = {names[k]: k for k in KINDS}
-    sampler = CoefficientSampler(vehicle, config)
+    kind_of = state_topics(path, present, names,
+                           {k: wanted[k] for k in KINDS if k in used_kinds(config)}, require)
+    if config.needs_rates:
+        config = config.resolved(stream_periods(path, kind_of))
+    sampler = CoefficientSampler(vehicle, config, geometry)
     samples: list[Sample] = []
-    messages = read_messages(path, topics=list(kind_of), require=[names[k] for k in require],
-                             serialised=True)
+    messages = read_messages(path, topics=list(kind_of), serialised=True)
     for chunk in bag_samples(path, sampler, messages, kind_of):
         samples += chunk
     samples += sampler.flush()
@@ -557,4 +731,5 @@ def sample_bag(path: 'str | Path', vehicle: Vehicle, config: SamplerConfig = Sam
         coefficients=(np.stack([s.coefficients for s in samples if s.coefficients is not None])
                       if n_out
                       else np.zeros((len(samples), 0))),
-        input_names=sampler.input_names, coefficient_names=sampler.coefficient_names)
+        input_names=sampler.input_names, coefficient_names=sampler.coefficient_names,
+        flags=np.array([s.flags for s in samples]))

@@ -16,6 +16,13 @@ DEFAULT_COEFFICIENTS = ('CL', 'CD', 'Cm')
 ALL_COEFFICIENTS = ('CL', 'CD', 'Cm', 'CY', 'Cl', 'Cn')
 KINEMATIC_INPUTS = ('alpha', 'beta', 'q_hat', 'p_hat', 'r_hat', 'alpha_dot_hat', 'airspeed')
 CONTROL_INPUTS = ('elevator', 'aileron', 'rudder', 'throttle')
+# Sample flags (bits): what was measured rather than taken from the vehicle file or assumed.
+FLAG_AIR_VELOCITY = 1   # air data from the air_velocity topic (else odometry: calm air)
+FLAG_THRUST = 2         # thrust subtracted (else the coefficients include propulsion)
+FLAG_MASS = 4           # mass (and scaled inertia) from the mass topic
+FLAG_AIR_DATA = 8       # density from static pressure and temperature (else file or ISA)
+FLAG_NAMES = {'air_velocity': FLAG_AIR_VELOCITY, 'thrust': FLAG_THRUST, 'mass': FLAG_MASS,
+              'air_data': FLAG_AIR_DATA}
 
 
 @dataclass(frozen=True)
@@ -23,7 +30,8 @@ class SampleSet:
     """N samples of model inputs and coefficients.
 
     ``stamps``: (N,) s; ``inputs``: (N, n_in) in the units of each input name (rad, m/s, ...);
-    ``coefficients``: (N, n_out), non-dimensional; ``weights``: (N,) >= 0 or None (uniform).
+    ``coefficients``: (N, n_out), non-dimensional; ``weights``: (N,) >= 0 or None (uniform);
+    ``flags``: (N,) int bit sets of :data:`FLAG_NAMES`, or None (not recorded).
     """
 
     stamps: np.ndarray
@@ -32,6 +40,7 @@ class SampleSet:
     input_names: tuple[str, ...]
     coefficient_names: tuple[str, ...]
     weights: Optional[np.ndarray] = None
+    flags: Optional[np.ndarray] = None
 
     def __post_init__(self) -> None:
         n = np.shape(self.stamps)[0] if np.ndim(self.stamps) == 1 else -1
@@ -45,6 +54,8 @@ class SampleSet:
                              f'({n}, {len(self.coefficient_names)})')
         if self.weights is not None and np.shape(self.weights) != (n,):
             raise ValueError(f'weights shape {np.shape(self.weights)} != ({n},)')
+        if self.flags is not None and np.shape(self.flags) != (n,):
+            raise ValueError(f'flags shape {np.shape(self.flags)} != ({n},)')
 
     def __len__(self) -> int:
         return int(np.shape(self.stamps)[0])
@@ -76,7 +87,8 @@ class SampleSet:
         """The samples at a boolean mask or integer index array."""
         return replace(self, stamps=self.stamps[index], inputs=self.inputs[index],
                        coefficients=self.coefficients[index],
-                       weights=None if self.weights is None else self.weights[index])
+                       weights=None if self.weights is None else self.weights[index],
+                       flags=None if self.flags is None else self.flags[index])
 
     @staticmethod
     def concatenate(sets: Sequence['SampleSet']) -> 'SampleSet':
@@ -92,23 +104,28 @@ class SampleSet:
         if any(s.weights is not None for s in sets):
             weights = np.concatenate(
                 [np.ones(len(s)) if s.weights is None else s.weights for s in sets])
+        flags = None
+        if all(s.flags is not None for s in sets):
+            flags = np.concatenate([s.flags for s in sets])
         return SampleSet(np.concatenate([s.stamps for s in sets]),
                          np.concatenate([s.inputs for s in sets]),
                          np.concatenate([s.coefficients for s in sets]),
-                         first.input_names, first.coefficient_names, weights)
+                         first.input_names, first.coefficient_names, weights, flags)
 
 
 @dataclass(frozen=True)
 class Sample:
     """One sample at the IMU ``stamp`` (s): inputs (n_in,) and coefficients (n_out,) or None.
 
-    ``stamp_ns``: the same stamp exactly, in integer ns (default: ``stamp`` rounded to ns).
+    ``stamp_ns``: the same stamp exactly, in integer ns (default: ``stamp`` rounded to ns);
+    ``flags``: what was measured (bits of :data:`FLAG_NAMES`).
     """
 
     stamp: float
     inputs: np.ndarray
     coefficients: Optional[np.ndarray]
     stamp_ns: int = -1
+    flags: int = 0
 
     def __post_init__(self) -> None:
         if self.stamp_ns < 0:

@@ -1,6 +1,7 @@
 """Vehicle constants (mass, inertia, reference geometry) and their parameter-file form.
 
-The same YAML parameter file serves every node and the command line::
+The constants come from the ``vehicle`` block of the ROS 2 parameter file that serves every node
+and the command line (read by :func:`aero_sysid.parameters.load_vehicle`)::
 
     /**:
       ros__parameters:
@@ -12,15 +13,21 @@ appears in the inertia matrix [[Ixx, 0, -Ixz], [0, Iyy, 0], [-Ixz, 0, Izz]].
 
 from dataclasses import asdict, dataclass, fields
 import math
-from pathlib import Path
 from typing import Any, Mapping
-
-import yaml
 
 from aero_sysid.errors import ConfigError
 from aero_sysid.sampling.atmosphere import isa_density
 
-SAFE_LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)   # libyaml's, when PyYAML has it
+# Physically sensible ranges (low, high, unit) of the positive constants: from a 1 g micro air
+# vehicle to ten times the heaviest aircraft flown (An-225, 6.4e5 kg). Values outside them are
+# typing errors, and would overflow the dynamic pressure and force arithmetic downstream.
+RANGES = {
+    'mass': (1e-3, 1e7, 'kg'),
+    'ixx': (1e-9, 1e10, 'kg·m²'), 'iyy': (1e-9, 1e10, 'kg·m²'), 'izz': (1e-9, 1e10, 'kg·m²'),
+    'wing_area': (1e-4, 1e4, 'm²'),
+    'chord': (1e-3, 1e3, 'm'), 'span': (1e-3, 1e3, 'm'),
+}
+MAX_AIR_DENSITY = 100.0   # kg/m³; sea level is 1.225, Venus's surface about 65
 
 
 @dataclass(frozen=True)
@@ -48,9 +55,19 @@ class Vehicle:
                 continue
             if value <= 0.0:
                 raise ConfigError(f'vehicle.{f.name} must be positive, got {value!r}')
+            low, high, unit = RANGES[f.name]
+            if not low <= value <= high:
+                raise ConfigError(f'vehicle.{f.name} = {value!r} is outside the physically '
+                                  f'sensible range {low:g}..{high:g} {unit}')
+        if not abs(self.ixz) <= RANGES['ixx'][1]:
+            raise ConfigError(f'vehicle.ixz = {self.ixz!r} is outside the physically sensible '
+                              f'range -{RANGES["ixx"][1]:g}..{RANGES["ixx"][1]:g} kg·m²')
         if self.air_density < 0.0:
             raise ConfigError('vehicle.air_density must be >= 0 (0 = ISA), '
                               f'got {self.air_density!r}')
+        if self.air_density > MAX_AIR_DENSITY:
+            raise ConfigError(f'vehicle.air_density = {self.air_density!r} is outside the '
+                              f'physically sensible range 0..{MAX_AIR_DENSITY:g} kg/m³')
         if self.ixx * self.izz - self.ixz ** 2 <= 0.0:
             raise ConfigError('vehicle.ixz is too large: Ixx·Izz - Ixz² must be positive')
 
@@ -79,49 +96,53 @@ class Vehicle:
         return cls(**kwargs)
 
 
-def parameter_block(document: Any, path: 'str | Path' = '<parameters>') -> dict[str, Any]:
-    """Merge the ``ros__parameters`` of every node entry of a ROS 2 parameter-file document."""
-    if not isinstance(document, dict):
-        raise ConfigError(f'{path}: not a ROS 2 parameter file (expected a mapping at top level)')
-    merged: dict[str, Any] = {}
-    for entry in document.values():
-        if isinstance(entry, dict) and isinstance(entry.get('ros__parameters'), dict):
-            _deep_merge(merged, entry['ros__parameters'])
-    if not merged:
-        raise ConfigError(f'{path}: no "ros__parameters" block found')
-    return merged
+@dataclass(frozen=True)
+class SensorGeometry:
+    """Where the IMU and the air-data sensor sit, and the vane's upwash (optional vehicle keys).
 
+    ``imu_position`` and ``air_data_position``: the sensor relative to the centre of gravity,
+    base_link FLU (m), as ``vehicle.imu_position``/``vehicle.air_data_position`` in the file;
+    ``upwash``: the vane reads ``upwash`` × the local angle of attack (``vehicle.upwash``, 1: no
+    upwash).
+    """
 
-def _deep_merge(into: dict[str, Any], new: Mapping[str, Any]) -> None:
-    for key, value in new.items():
-        if isinstance(value, dict) and isinstance(into.get(key), dict):
-            _deep_merge(into[key], value)
-        else:
-            into[key] = value
+    imu_position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    air_data_position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    upwash: float = 1.0
 
+    def __post_init__(self) -> None:
+        for name in ('imu_position', 'air_data_position'):
+            value = getattr(self, name)
+            numbers = isinstance(value, (list, tuple)) and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+            if not numbers or len(value) != 3 or not all(map(math.isfinite, value)):
+                raise ConfigError(f'vehicle.{name} must be three finite numbers [x, y, z] '
+                                  f'(m, base_link), got {value!r}')
+            object.__setattr__(self, name, tuple(float(v) for v in value))
+        if not isinstance(self.upwash, (int, float)) or isinstance(self.upwash, bool) \
+                or not math.isfinite(self.upwash) or not 0.1 <= self.upwash <= 10.0:
+            raise ConfigError(f'vehicle.upwash must be a number within [0.1, 10], '
+                              f'got {self.upwash!r}')
+        object.__setattr__(self, 'upwash', float(self.upwash))
 
-def read_parameter_document(path: 'str | Path') -> Any:
-    """The parsed YAML of a parameter file; ConfigError naming the file if it cannot be read."""
-    p = Path(path)
-    try:
-        return yaml.load(p.read_text(), Loader=SAFE_LOADER)
-    except FileNotFoundError:
-        raise ConfigError(f'{p}: parameter file not found') from None
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f'{p}: cannot read parameter file ({exc})') from None
+    @property
+    def imu_frd(self) -> tuple[float, float, float]:
+        """IMU position relative to the CG, body FRD (m)."""
+        x, y, z = self.imu_position
+        return (x, -y, -z)
 
+    @property
+    def air_data_frd(self) -> tuple[float, float, float]:
+        """Air-data sensor position relative to the CG, body FRD (m)."""
+        x, y, z = self.air_data_position
+        return (x, -y, -z)
 
-def load_parameter_file(path: 'str | Path') -> dict[str, Any]:
-    """Read a ROS 2 YAML parameter file and return its merged parameter tree."""
-    return parameter_block(read_parameter_document(path), path)
+    @property
+    def is_identity(self) -> bool:
+        """Whether no air-data correction applies (sensor at the CG, no upwash)."""
+        return self.air_data_position == (0.0, 0.0, 0.0) and self.upwash == 1.0
 
-
-def load_vehicle(path: 'str | Path') -> Vehicle:
-    """Read the ``vehicle`` block of a ROS 2 parameter file."""
-    block = load_parameter_file(path).get('vehicle')
-    if not isinstance(block, dict):
-        raise ConfigError(f'{path}: no "vehicle" block in ros__parameters')
-    try:
-        return Vehicle.from_mapping(block)
-    except ConfigError as exc:
-        raise ConfigError(f'{path}: {exc}') from None
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any]) -> 'SensorGeometry':
+        """The optional keys of a ``vehicle`` block (absent ones: at the CG, no upwash)."""
+        return cls(**{f.name: values[f.name] for f in fields(cls) if f.name in values})

@@ -1,6 +1,6 @@
 """Write a simulated flight as rosbag2, exactly as a vehicle would publish it, plus its truth.
 
-Topics (INTERFACE.md): ``imu``, ``odom``, ``controls``, ``thrust`` and, with wind or
+Topics (docs/interface.md): ``imu``, ``odom``, ``controls``, ``thrust`` and, with wind or
 turbulence, ``air_velocity``; the answer key ``truth/coefficients`` (CL, CD, Cm, CY, Cl, Cn),
 ``truth/inputs`` (the 11 model inputs) and ``truth/derivatives`` (6 × 11), labelled
 ``Float64MultiArray`` messages at the IMU stamps. Every message's log time is its
@@ -10,6 +10,7 @@ Frames: ``imu``/``air_velocity``/``thrust`` in ``base_link``; ``odom`` in ``odom
 child ``base_link``. The IMU orientation is unset (``orientation_covariance[0] = -1``).
 """
 
+import functools
 from pathlib import Path
 from typing import Any, Callable
 
@@ -23,7 +24,8 @@ from aero_sysid.sim.flight import FlightRecord
 
 START_TIME_NS = 1_700_000_000 * 10 ** 9    # stamp of the flight start (2023-11-14 22:13:20 UTC)
 TOPIC_ORDER = ('imu', 'truth/coefficients', 'truth/derivatives', 'truth/inputs', 'odom',
-               'air_velocity', 'controls', 'thrust')
+               'air_velocity', 'controls', 'thrust', 'mass', 'static_temperature',
+               'static_pressure')
 
 _T = TYPESTORE.types
 _ARRAYS = rosbags_types(TYPESTORE)
@@ -100,14 +102,16 @@ def _builders(record: FlightRecord) -> dict[str, tuple[np.ndarray, Callable[[int
             position=np.array(d['position'][i]), velocity=empty, effort=empty)
     out['controls'] = (stamps, controls)
 
-    stamps, d = streams['thrust']
+    if 'thrust' in streams:   # an emulated recorder may have none (sim/recorder.py)
+        stamps, d = streams['thrust']
 
-    def thrust(i: int, t: int, d: dict[str, Any] = d) -> Any:
-        wrench = _T['geometry_msgs/msg/Wrench'](force=_vector(d['force'][i]),
-                                                torque=_vector(d['torque'][i]))
-        return _T['geometry_msgs/msg/WrenchStamped'](header=_header(t, 'base_link'),
-                                                     wrench=wrench)
-    out['thrust'] = (stamps, thrust)
+        def thrust(i: int, t: int, d: dict[str, Any] = d) -> Any:
+            wrench = _T['geometry_msgs/msg/Wrench'](force=_vector(d['force'][i]),
+                                                    torque=_vector(d['torque'][i]))
+            return _T['geometry_msgs/msg/WrenchStamped'](header=_header(t, 'base_link'),
+                                                         wrench=wrench)
+        out['thrust'] = (stamps, thrust)
+    out.update(_recorder_builders(streams))
 
     truth = record.truth.data
     labels = {'truth/coefficients': (truth['coefficients'], COEFFICIENT_NAMES, None),
@@ -119,6 +123,34 @@ def _builders(record: FlightRecord) -> dict[str, tuple[np.ndarray, Callable[[int
             return encode(LabelledArray(values[i], rows, cols), _ARRAYS)
         out[topic] = (record.truth.stamps_ns, array)
     return out
+
+
+def _recorder_builders(streams: dict[str, tuple[np.ndarray, dict[str, Any]]]
+                       ) -> dict[str, tuple[np.ndarray, Callable[[int, int], Any]]]:
+    """The mass and static air-data topics of an emulated recorder (when it has them)."""
+    out: dict[str, tuple[np.ndarray, Callable[[int, int], Any]]] = {}
+
+    def mass(i: int, t: int, d: dict[str, Any]) -> Any:
+        return _T['std_msgs/msg/Float64'](data=d['data'][i])
+
+    def temperature(i: int, t: int, d: dict[str, Any]) -> Any:
+        return _T['sensor_msgs/msg/Temperature'](header=_header(t, 'base_link'),
+                                                 temperature=d['temperature'][i], variance=0.0)
+
+    def pressure(i: int, t: int, d: dict[str, Any]) -> Any:
+        return _T['sensor_msgs/msg/FluidPressure'](header=_header(t, 'base_link'),
+                                                   fluid_pressure=d['pressure'][i], variance=0.0)
+    for topic, build in (('mass', mass), ('static_temperature', temperature),
+                         ('static_pressure', pressure)):
+        if topic in streams:
+            stamps, d = streams[topic]
+            out[topic] = (stamps, functools.partial(_call, build, d))
+    return out
+
+
+def _call(build: Callable[[int, int, dict[str, Any]], Any], d: dict[str, Any], i: int,
+          t: int) -> Any:
+    return build(i, t, d)
 
 
 def write_bag(record: FlightRecord, out: 'str | Path', *, storage: str = 'mcap',

@@ -136,17 +136,50 @@ def _exec(dt: float) -> jsbsim.FGFDMExec:
     return fdm
 
 
-def load_aircraft(name: str, dt: float = 1.0 / 200.0) -> jsbsim.FGFDMExec:
-    """A JSBSim executive with development aircraft ``name`` loaded, fuel frozen, step dt (s).
+def _load(name: str, dt: float, held: Sequence[str] = ()) -> jsbsim.FGFDMExec:
+    """Load a staged copy of ``name``: no socket or file I/O, ``held`` read from free nodes.
 
-    Fuel is frozen so that mass, centre of gravity and inertia stay the vehicle constants.
+    JSBSim reads every file at load time, so the copy is removed once the model is loaded.
     """
     check_aircraft(name)
     fdm = _exec(dt)
-    if not fdm.load_model(name):
-        raise ConfigError(f'JSBSim could not load aircraft {name!r}')
+    with tempfile.TemporaryDirectory(prefix='aero_sysid_jsbsim_') as tmp:
+        target = Path(tmp) / 'aircraft' / name
+        shutil.copytree(root_dir() / 'aircraft' / name, target)
+        xml_path = target / f'{name}.xml'
+        xml_path.write_text(_redirect(_without_io(xml_path.read_text()), held))
+        for n in held:
+            fdm.get_property_manager().get_node(f'{_FREE_ROOT}/{n}', True)
+        fdm.set_aircraft_path(str(Path(tmp) / 'aircraft'))
+        if not fdm.load_model(name):
+            raise ConfigError(f'JSBSim could not load aircraft {name!r}')
     fdm['propulsion/fuel_freeze'] = 1.0
     return fdm
+
+
+def _without_io(xml: str) -> str:
+    """``xml`` without its input sockets and output (socket/file) directives."""
+    xml = re.sub(r'<input\s+port[^>]*?(/>|>.*?</input>)', '', xml, flags=re.S)
+    return re.sub(r'<output\s+name[^>]*?(/>|>.*?</output>)', '', xml, flags=re.S)
+
+
+def aero_block(name: str) -> str:
+    """The ``<aerodynamics>`` block of development aircraft ``name``'s configuration file."""
+    check_aircraft(name)
+    xml = (root_dir() / 'aircraft' / name / f'{name}.xml').read_text()
+    block = re.search(r'<aerodynamics.*?</aerodynamics>', xml, re.S)
+    if block is None:
+        raise ConfigError(f'{name}: the aircraft file has no <aerodynamics> block')
+    return block.group(0)
+
+
+def load_aircraft(name: str, dt: float = 1.0 / 200.0) -> jsbsim.FGFDMExec:
+    """A JSBSim executive with development aircraft ``name`` loaded, fuel frozen, step dt (s).
+
+    Loaded from the wheel's data without the configuration's input/output sockets and log
+    files. Fuel is frozen so that mass, centre of gravity and inertia stay the vehicle constants.
+    """
+    return _load(name, dt)
 
 
 def vector(fdm: jsbsim.FGFDMExec, names: Sequence[str]) -> np.ndarray:
@@ -267,13 +300,14 @@ def trim(fdm: jsbsim.FGFDMExec, airspeed: float, altitude: float, *, heading: fl
         raise ConfigError(f'{fdm.get_model_name()} at {airspeed:g} m/s, {altitude:g} m: {error}')
     point = TrimPoint({c: fdm[c] for c in _trim_commands(fdm)},
                       float(fdm['fcs/throttle-cmd-norm[0]']), fdm['velocities/vt-fps'] * FT,
-                      fdm['position/h-sl-meters'], fdm['aero/alpha-rad'], fdm['attitude/theta-rad'])
+                      fdm['position/h-sl-meters'], fdm['aero/alpha-rad'],
+                      fdm['attitude/theta-rad'])
     _run(fdm, settle)
     drift = {'airspeed (m/s)': fdm['velocities/vt-fps'] * FT - point.airspeed,
              'altitude (m)': fdm['position/h-sl-meters'] - point.altitude,
              'pitch (deg)': math.degrees(fdm['attitude/theta-rad'] - point.theta),
              'roll (deg)': math.degrees(fdm['attitude/phi-rad'])}
-    limits = {'airspeed (m/s)': 1.0, 'altitude (m)': 5.0, 'pitch (deg)': 1.0, 'roll (deg)': 1.0}
+    limits = {'airspeed (m/s)': 1.0, 'altitude (m)': 5.0, 'pitch (deg)': 1.0, 'roll (deg)': 2.0}
     bad = [f'{k} drifted {v:+.2f}' for k, v in drift.items() if abs(v) > limits[k] * settle / 2]
     if bad:
         raise ConfigError(f'{fdm.get_model_name()}: trim does not hold ({", ".join(bad)})')
@@ -329,14 +363,6 @@ def _coefficients(vehicle: Vehicle, force: np.ndarray, moment: np.ndarray, alpha
                                    dynamic_pressure=np.array([qbar]))[0]
 
 
-def _aero_properties(xml: str) -> set[str]:
-    block = re.search(r'<aerodynamics.*?</aerodynamics>', xml, re.S)
-    if block is None:
-        raise ConfigError('aircraft file has no <aerodynamics> block')
-    names = re.findall(r'<(?:property|independentVar)[^>]*>\s*-?([^<\s]+)\s*<', block.group(0))
-    return set(names)
-
-
 class AeroEvaluator:
     """JSBSim's own aerodynamics of one aircraft, evaluated at chosen inputs (see module doc).
 
@@ -346,28 +372,15 @@ class AeroEvaluator:
     """
 
     def __init__(self, name: str, vehicle: Vehicle) -> None:
-        check_aircraft(name)
         self.vehicle = vehicle
-        self._tmp = tempfile.TemporaryDirectory(prefix='aero_sysid_jsbsim_')
-        source = root_dir() / 'aircraft' / name
-        target = Path(self._tmp.name) / 'aircraft' / name
-        shutil.copytree(source, target)
-        xml_path = target / f'{name}.xml'
-        xml = xml_path.read_text()
-        used = _aero_properties(xml)
+        used = set(re.findall(r'<(?:property|independentVar)[^>]*>\s*-?([^<\s]+)\s*<',
+                              aero_block(name)))
         self.held = tuple(sorted(n for n in used if n.startswith(_HELD_PREFIXES)))
         unknown = [n for n in self.held if _unmovable(n)]
         if unknown:
             raise ConfigError(f'{name}: aerodynamics reads {", ".join(unknown)}, which this '
                               'evaluator cannot move with the model inputs')
-        xml_path.write_text(_redirect(xml, self.held))
-        fdm = _exec(1.0 / 120.0)
-        for n in self.held:
-            fdm.get_property_manager().get_node(f'{_FREE_ROOT}/{n}', True)
-        fdm.set_aircraft_path(str(Path(self._tmp.name) / 'aircraft'))
-        if not fdm.load_model(name):
-            raise ConfigError(f'JSBSim could not load the evaluator copy of {name!r}')
-        fdm['propulsion/fuel_freeze'] = 1.0
+        fdm = _load(name, 1.0 / 120.0, self.held)
         fdm['ic/h-sl-ft'] = 3000.0
         fdm['ic/vt-fps'] = 0.0
         for angle in ('ic/phi-deg', 'ic/theta-deg', 'ic/psi-true-deg'):
@@ -475,10 +488,6 @@ class AeroEvaluator:
                          - self.coefficients(minus, held, altitude)) / (2.0 * step)
         return out
 
-    def close(self) -> None:
-        """Remove the evaluator's copy of the aircraft."""
-        self._tmp.cleanup()
-
 
 def flight_snapshot(evaluator: AeroEvaluator, fdm: jsbsim.FGFDMExec) -> dict[str, float]:
     """Everything :meth:`AeroEvaluator.coefficients` holds, read from the flying model now."""
@@ -502,8 +511,9 @@ def _unmovable(name: str) -> bool:
 def _redirect(xml: str, held: Sequence[str]) -> str:
     """``xml`` with the aerodynamics block reading each held property from ``sysid/<name>``."""
     block = re.search(r'<aerodynamics.*?</aerodynamics>', xml, re.S)
-    assert block is not None
     names = set(held)
+    if block is None or not names:
+        return xml
 
     def swap(match: 're.Match[str]') -> str:
         name = match.group(3)

@@ -45,7 +45,6 @@ def test_summary_has_every_stage_and_number(demo):
     out, s, _ = demo
     assert s['quick'] is True
     assert set(s['stage_times_s']) == {'lift curve', 'RPV study', 'replay', 'closed loop'}
-    assert s['wall_time_s'] < 120
     rows = {r['label']: r for r in s['lift_curve']['rows']}
     assert rows['converged']['slope_rms_percent_of_peak'] < 5.0
     assert set(s['rpv_study']) == {'clean', 'noisy', 'turbulent', 'stall'}

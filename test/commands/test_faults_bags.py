@@ -21,8 +21,8 @@ from aero_sysid import cli
 from aero_sysid.errors import BagError
 from aero_sysid.identification.checkpoint import save_model
 from aero_sysid.messages.bagio import bag_topics, BagWriter, read_messages
+from aero_sysid.parameters import load_vehicle
 from aero_sysid.sampling.sampler import sample_bag, SamplerConfig
-from aero_sysid.sampling.vehicle import load_vehicle
 
 from flight_messages import AnalyticFlight
 from model_factories import fitted_model

@@ -12,8 +12,8 @@ import pytest
 
 from aero_sysid.identification.checkpoint import load_model
 from aero_sysid.messages.bagio import BagWriter, read_messages
+from aero_sysid.parameters import load_vehicle
 from aero_sysid.sampling.sampler import sample_bag, SamplerConfig
-from aero_sysid.sampling.vehicle import load_vehicle
 
 from flight_messages import AnalyticFlight
 from ros_helpers import BIN, REPO

@@ -43,19 +43,19 @@ from aero_sysid.control.pitch_control import (
 )
 from aero_sysid.errors import ConfigError
 from aero_sysid.identification.training import fit_model, TrainingConfig
-from aero_sysid.messages.arrays import encode, LabelledArray, rclpy_types
+from aero_sysid.messages.arrays import encode, LabelledArray
 from aero_sysid.nodes.controller_node import ControllerNode, SAMPLER_CONFIG
-from aero_sysid.nodes.message_types import to_rclpy
-from aero_sysid.nodes.parameters import (
-    parameter_file_values,
+from aero_sysid.nodes.message_types import rclpy_types, to_rclpy
+from aero_sysid.nodes.qos import OUTPUT_QOS
+from aero_sysid.parameters import (
+    load_vehicle,
+    node_values,
     sampler_config_from,
     SAMPLER_SPECS,
     vehicle_from,
     VEHICLE_SPECS,
 )
-from aero_sysid.nodes.qos import OUTPUT_QOS
 from aero_sysid.sampling.sampler import CoefficientSampler, sample_bag
-from aero_sysid.sampling.vehicle import load_vehicle
 from aero_sysid.sim.aerodynamics import COEFFICIENT_NAMES, INPUT_NAMES, RpvAerodynamics
 from aero_sysid.sim.aircraft import Aircraft
 from aero_sysid.sim.flight import simulate
@@ -390,7 +390,7 @@ def _fly(vehicle, source, config, manoeuvres=DOUBLET):
 @pytest.fixture(scope='module')
 def network(vehicle):
     """A small network trained on the shipped baseline flight as ``aero-sysid fit`` samples it."""
-    values = parameter_file_values(PARAMS, 'sampler', VEHICLE_SPECS + SAMPLER_SPECS)
+    values = node_values(PARAMS, 'sampler', VEHICLE_SPECS + SAMPLER_SPECS)
     samples = sample_bag(BASELINE, vehicle_from(values), sampler_config_from(values))
     model, _ = fit_model(samples, TrainingConfig(hidden=(16, 16), ensemble=1, max_epochs=300,
                                                  patience=50, seed=0))

@@ -17,12 +17,11 @@ import time
 
 import numpy as np
 import pytest
-import yaml
 
 from aero_sysid.errors import CheckpointError
 from aero_sysid.identification.checkpoint import load_model, model_to_bytes
 from aero_sysid.nodes.message_types import message_class, MessageTypeError
-from aero_sysid.sampling.vehicle import SAFE_LOADER
+from aero_sysid.parameters import read_parameter_file
 
 from model_factories import random_model
 from ros_helpers import REPO, wait_for
@@ -99,23 +98,26 @@ def test_loading_a_model_runs_no_code_path_chosen_by_the_data():
             if not isinstance(node, ast.Call):
                 continue
             name = ast.unparse(node.func)
+            # YAML is only ever composed into nodes (aero_sysid.parameters), never constructed.
             if name in ('eval', 'exec', 'pickle.load', 'pickle.loads', 'marshal.loads',
-                        'yaml.unsafe_load', 'os.system'):
+                        'yaml.load', 'yaml.unsafe_load', 'yaml.full_load', 'yaml.load_all',
+                        'os.system'):
                 offences.append(f'{source.name}:{node.lineno} {name}')
-            if name == 'yaml.load' and not any(   # only with the package's safe loader
-                    k.arg == 'Loader' and ast.unparse(k.value) == 'SAFE_LOADER'
-                    for k in node.keywords):
-                offences.append(f'{source.name}:{node.lineno} yaml.load without SAFE_LOADER')
             if name == 'torch.load' and not any(
                     k.arg == 'weights_only' and ast.unparse(k.value) == 'True'
                     for k in node.keywords):
                 offences.append(f'{source.name}:{node.lineno} torch.load without weights_only')
     assert offences == []
-    # SAFE_LOADER builds plain data only: a safe constructor, not the full or unsafe one.
-    assert issubclass(SAFE_LOADER, yaml.constructor.SafeConstructor)
-    assert not issubclass(SAFE_LOADER, yaml.constructor.FullConstructor)
-    with pytest.raises(yaml.YAMLError):
-        yaml.load('!!python/object/apply:os.system ["true"]', Loader=SAFE_LOADER)
+
+
+def test_a_python_tag_in_a_parameter_file_stays_text(tmp_path):
+    marker = tmp_path / 'pwned'
+    f = tmp_path / 'p.yaml'
+    f.write_text(f'/**:\n  ros__parameters:\n    x: !!python/object/apply:os.system '
+                 f'["touch {marker}"]\n')
+    document = read_parameter_file(f)   # composed, never constructed: the tag is ignored
+    assert document['/**']['ros__parameters']['x'] == [f'touch {marker}']
+    assert not marker.exists()
 
 
 @pytest.mark.parametrize('type_name', ['os/path/join', 'os/msg/system', 'std_msgs/msg/__init__',

@@ -21,8 +21,8 @@ import torch
 
 from aero_sysid.identification.training import fit_model, TrainingConfig
 from aero_sysid.messages.bagio import read_messages
-from aero_sysid.nodes.parameters import (
-    parameter_file_values,
+from aero_sysid.parameters import (
+    node_values,
     sampler_config_from,
     SAMPLER_SPECS,
     vehicle_from,
@@ -46,7 +46,7 @@ def _sample_variants(config: SamplerConfig, variants: dict) -> tuple[dict, dict]
     ``variants``: name -> (accelerometer z offsets (m/s²) by IMU index, gate m/s²). Returns the
     sample sets and each sampler's counters, by name.
     """
-    values = parameter_file_values(REPO / 'config' / 'rpv.yaml', 'sampler',
+    values = node_values(REPO / 'config' / 'rpv.yaml', 'sampler',
                                    VEHICLE_SPECS + SAMPLER_SPECS)
     vehicle = vehicle_from(values)
     samplers = {name: CoefficientSampler(vehicle, replace(config, max_specific_force=gate))
@@ -72,7 +72,7 @@ def _sample_variants(config: SamplerConfig, variants: dict) -> tuple[dict, dict]
 @pytest.fixture(scope='module')
 def derivatives() -> tuple[dict, dict]:
     torch.set_num_threads(1)
-    values = parameter_file_values(REPO / 'config' / 'rpv.yaml', 'sampler',
+    values = node_values(REPO / 'config' / 'rpv.yaml', 'sampler',
                                    VEHICLE_SPECS + SAMPLER_SPECS)
     config = replace(sampler_config_from(values), use_thrust=True, use_air_velocity=False)
     n_imu = sum(1 for _ in read_messages(BAGS / 'baseline_noisy', topics=['imu']))

@@ -279,3 +279,15 @@ def test_model_config_rejects_mismatched_envelope():
     d['envelope']['names'] = ['a', 'b', 'c']
     with pytest.raises(ValueError, match='envelope'):
         ModelConfig.from_dict(d)
+
+
+def test_the_online_trainer_never_refits_or_polishes_however_it_is_configured():
+    # Validation samples must stay unseen by every warm start: refit stays False, even when a
+    # new config (a run-time parameter change) asks for it.
+    trainer = IncrementalTrainer(replace(FAST, refit=True), NAMES, COEFS)
+    assert trainer.config.refit is False
+    trainer.config = replace(FAST, refit=True, learning_rate=0.5)
+    assert trainer.config.refit is False and trainer.config.learning_rate == 0.5
+    with pytest.raises(ConfigError, match='training.lbfgs_polish: the on-line trainer'):
+        trainer.config = replace(FAST, lbfgs_polish=5)
+    assert trainer.config.lbfgs_polish == 0

@@ -55,11 +55,15 @@ def test_chunked_gradient_is_the_one_pass_gradient(delta):
     e = r * r if delta is None else torch.where(a <= delta, r * r, 2 * delta * a - delta ** 2)
     reference = (e.mean(dim=2) * w).sum(dim=1) / w.sum()
     (reference.sum() + 0.1 * (net.weights[0] ** 2).sum()).backward()
-    torch.testing.assert_close(loss, reference.detach(), rtol=1e-12, atol=0)
+    # The loss is a sum of n positive terms in another order: relative error <= n eps.
+    sum_order = n * torch.finfo(torch.float64).eps
+    torch.testing.assert_close(loss, reference.detach(), rtol=sum_order, atol=0)
     for g, p in zip(chunked, net.parameters()):
-        torch.testing.assert_close(g, p.grad, rtol=1e-10, atol=1e-14)
+        # Gradient terms have both signs: the error bound is n eps of the sum of |terms|, which
+        # is O(1) here, hence the absolute part (a lost or doubled chunk errs by O(1/3)).
+        torch.testing.assert_close(g, p.grad, rtol=sum_order, atol=sum_order)
     no_grad = training._evaluate_loss(net, x, y, w, delta)
-    torch.testing.assert_close(no_grad, reference.detach(), rtol=1e-12, atol=0)
+    torch.testing.assert_close(no_grad, reference.detach(), rtol=sum_order, atol=0)
 
 
 def test_training_passes_never_exceed_a_chunk_and_give_the_one_pass_model(monkeypatch):
@@ -77,7 +81,11 @@ def test_training_passes_never_exceed_a_chunk_and_give_the_one_pass_model(monkey
     monkeypatch.setattr(training, 'CHUNK_ROWS', len(samples))
     one_pass, _ = fit_model(samples, config)
     x = samples.inputs[::50]
-    np.testing.assert_allclose(chunked.predict(x), one_pass.predict(x), rtol=0, atol=1e-10)
+    # Each step's gradient differs by the sum order (n eps ~ 3e-12 relative, above); Adam's
+    # m / sqrt(v) amplifies that where a gradient component is near zero, and 2 x 15 steps (the
+    # selection run and the refit) compound it: measured up to 3e-10 on predictions of O(1)
+    # natively. 1e-7 keeps a wide margin and is still far below the training noise (0.05).
+    np.testing.assert_allclose(chunked.predict(x), one_pass.predict(x), rtol=0, atol=1e-7)
 
 
 def test_training_does_not_import_the_torch_compiler():

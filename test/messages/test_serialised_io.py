@@ -29,15 +29,15 @@ from aero_sysid.messages.records import (
     parse_serialised,
     parse_serialised_many,
 )
-from aero_sysid.nodes.parameters import (
-    parameter_file_values,
+from aero_sysid.parameters import (
+    load_vehicle,
+    node_values,
     sampler_config_from,
     SAMPLER_SPECS,
     vehicle_from,
     VEHICLE_SPECS,
 )
 from aero_sysid.sampling.sampler import CoefficientSampler, sample_bag, SamplerConfig
-from aero_sysid.sampling.vehicle import load_vehicle
 
 from fault_cases import CASES, fuzz_message, KINDS, stream
 from flight_messages import header, TEST_VEHICLE
@@ -232,7 +232,7 @@ def test_add_many_reproduces_every_fault_path():
 def test_replay_publishes_what_the_per_message_path_computes(tmp_path: Path):
     """The replay's bag against the sampler and estimator fed one message at a time."""
     bag, model_file = REPO / 'bags' / 'validation_turbulent', tmp_path / 'model.pt'
-    values = parameter_file_values(PARAMS, 'estimator', VEHICLE_SPECS + SAMPLER_SPECS)
+    values = node_values(PARAMS, 'estimator', VEHICLE_SPECS + SAMPLER_SPECS)
     config = sampler_config_from(values, with_coefficients=False)
     samples = sample_bag(bag, vehicle_from(values), config)
     # A model whose envelope leaves out the fastest tenth of the flight: some invalid estimates.

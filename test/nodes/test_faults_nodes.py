@@ -25,17 +25,17 @@ from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 import yaml
 
 from aero_sysid.identification.checkpoint import model_to_bytes, save_model
-from aero_sysid.messages.arrays import decode, encode, rclpy_types
+from aero_sysid.messages.arrays import decode, encode
 from aero_sysid.messages.sample_arrays import sample_array
 from aero_sysid.nodes.controller_node import ControllerNode
 from aero_sysid.nodes.estimator_node import EstimatorNode
-from aero_sysid.nodes.message_types import to_rclpy
+from aero_sysid.nodes.message_types import rclpy_types, to_rclpy
 from aero_sysid.nodes.qos import MODEL_QOS
 from aero_sysid.nodes.sampler_node import SamplerNode
 from aero_sysid.nodes.state_input import STATE_TYPES
 from aero_sysid.nodes.trainer_node import TrainerNode
+from aero_sysid.parameters import load_vehicle
 from aero_sysid.sampling.sampler import CoefficientSampler, SamplerConfig
-from aero_sysid.sampling.vehicle import load_vehicle
 
 from flight_messages import AnalyticFlight, controls, odom
 from model_factories import fitted_model
@@ -443,3 +443,18 @@ def test_a_flooded_estimator_process_stays_within_its_memory_bound(model_file, t
     assert code == 0, err
     assert flooded - baseline < RSS_GROWTH_MB, (baseline, flooded)
     assert 'overflow' in err                                # the bounded buffer dropped
+
+
+def test_a_training_change_at_run_time_keeps_refit_off_and_lbfgs_is_refused(context):
+    trainer = TrainerNode(context=context, parameter_overrides=[
+        Parameter('training.hidden', value=[4]), Parameter('training.ensemble', value=1)])
+    try:
+        result = trainer.set_parameters([Parameter('training.learning_rate', value=0.02)])[0]
+        assert result.successful
+        assert trainer._trainer.config.learning_rate == 0.02
+        assert trainer._trainer.config.refit is False
+        refused = trainer.set_parameters([Parameter('training.lbfgs_polish', value=3)])[0]
+        assert not refused.successful and 'training.lbfgs_polish' in refused.reason
+        assert trainer._trainer.config.lbfgs_polish == 0
+    finally:
+        trainer.destroy_node()

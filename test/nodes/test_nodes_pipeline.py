@@ -33,19 +33,18 @@ from aero_sysid.identification.checkpoint import (
     model_to_bytes,
     save_model,
 )
-from aero_sysid.messages.arrays import decode, encode, rclpy_types
+from aero_sysid.messages.arrays import decode, encode
 from aero_sysid.messages.bagio import BagWriter, read_messages
 from aero_sysid.messages.sample_arrays import sample_array, sample_from_array
 from aero_sysid.nodes.estimator_node import EstimatorNode
-from aero_sysid.nodes.message_types import to_rclpy
-from aero_sysid.nodes.parameters import parameter_file_values, sampler_config_from, SAMPLER_SPECS
+from aero_sysid.nodes.message_types import rclpy_types, to_rclpy
 from aero_sysid.nodes.qos import MODEL_QOS
 from aero_sysid.nodes.sampler_node import SamplerNode
 from aero_sysid.nodes.state_input import STATE_TYPES
 from aero_sysid.nodes.trainer_node import TrainerNode
+from aero_sysid.parameters import load_vehicle, node_values, sampler_config_from, SAMPLER_SPECS
 from aero_sysid.sampling.sampler import CoefficientSampler, sample_bag, SamplerConfig
 from aero_sysid.sampling.samples import SampleSet
-from aero_sysid.sampling.vehicle import load_vehicle
 
 from flight_messages import AnalyticFlight
 from model_factories import fitted_model
@@ -245,7 +244,7 @@ def test_estimator_swaps_models_from_the_topic_and_refuses_a_corrupt_one(flight,
 
 
 def test_sampler_node_publishes_the_offline_samples(flight, context):
-    values = parameter_file_values(PARAMS, 'sampler', SAMPLER_SPECS)
+    values = node_values(PARAMS, 'sampler', SAMPLER_SPECS)
     values['sampler.thrust'] = 'require'   # 'auto' would sample the first stamp before thrust
     overrides = _vehicle_overrides() + [Parameter(k, value=v) for k, v in values.items()]
     node = SamplerNode(context=context, parameter_overrides=overrides)

@@ -18,10 +18,10 @@ import yaml
 
 from aero_sysid.identification.checkpoint import save_model
 from aero_sysid.nodes.estimator_node import EstimatorNode
-from aero_sysid.nodes.parameters import NodeParameters, ParameterSpec, VEHICLE_SPECS
+from aero_sysid.nodes.parameters import NodeParameters
 from aero_sysid.nodes.sampler_node import SamplerNode
+from aero_sysid.parameters import load_vehicle, ParameterSpec, VEHICLE_SPECS
 from aero_sysid.sampling.samples import DEFAULT_COEFFICIENTS, DEFAULT_INPUTS
-from aero_sysid.sampling.vehicle import load_vehicle
 
 from model_factories import fitted_model
 from ros_helpers import BIN, REPO
@@ -47,7 +47,7 @@ def _start_up(exe: str, *ros_args: str) -> subprocess.CompletedProcess:
 
 @pytest.mark.parametrize('exe, override, expected', [
     ('sampler', 'vehicle.mass:=-1.0', 'vehicle.mass must be positive'),
-    ('sampler', 'vehicle.mass:=28', 'vehicle.mass: expected a double'),
+    ('sampler', 'vehicle.mass:=true', 'vehicle.mass: expected a double'),
     ('sampler', 'vehicle.ixz:=5.0', 'vehicle.ixz is too large'),
     ('sampler', 'sampler.window:=4', 'sampler.window must be odd'),
     ('sampler', 'sampler.max_alpha:=4.0', 'sampler.max_alpha: must be within [0, 3.14159]'),

@@ -8,9 +8,9 @@ import pytest
 from aero_sysid.errors import BagError
 from aero_sysid.messages.arrays import encode, LabelledArray, rosbags_types
 from aero_sysid.messages.bagio import BagWriter, TYPESTORE
+from aero_sysid.parameters import load_vehicle
 from aero_sysid.sampling.sampler import sample_bag, SamplerConfig
 from aero_sysid.sampling.samples import ALL_COEFFICIENTS, CONTROL_INPUTS, KINEMATIC_INPUTS
-from aero_sysid.sampling.vehicle import load_vehicle
 from aero_sysid.studies.truth import read_truth
 
 from flight_messages import AnalyticFlight, NS, TEST_VEHICLE

@@ -7,7 +7,8 @@ import pytest
 
 from aero_sysid.errors import ConfigError
 from aero_sysid.messages import frames
-from aero_sysid.sampling.vehicle import load_vehicle, parameter_block, Vehicle
+from aero_sysid.parameters import load_vehicle
+from aero_sysid.sampling.vehicle import Vehicle
 
 
 def test_shipped_vehicle_file_loads(vehicle_file):
@@ -36,12 +37,6 @@ def test_missing_vehicle_key_is_named():
     with pytest.raises(ConfigError, match='vehicle.span'):
         Vehicle.from_mapping(dict(mass=25.0, ixx=2.1, iyy=3.4, izz=5.2, ixz=0.1,
                                   wing_area=1.6, chord=0.45))
-
-
-def test_parameter_block_merges_node_entries():
-    doc = {'/**': {'ros__parameters': {'vehicle': {'mass': 1.0}}},
-           'estimator': {'ros__parameters': {'vehicle': {'span': 2.0}, 'rate': 3}}}
-    assert parameter_block(doc) == {'vehicle': {'mass': 1.0, 'span': 2.0}, 'rate': 3}
 
 
 def test_flu_frd_and_enu_ned_hand_cases():

@@ -1,5 +1,6 @@
-"""Simulator bags: kinematics vs truth; rosbags/rclpy on both storages; bit-for-bit manifest."""
+"""Simulator bags: kinematics vs truth; rosbags/rclpy on both storages; reproducible content."""
 
+import copy
 import importlib
 import json
 
@@ -7,11 +8,11 @@ import numpy as np
 import pytest
 
 from aero_sysid import cli
-from aero_sysid.commands.make_bags import sha256
+from aero_sysid.commands.make_bags import bag_differences, BAG_RTOL, sha256
 from aero_sysid.messages.arrays import decode
 from aero_sysid.messages.bagio import bag_topics, open_bag, read_messages, TYPESTORE
+from aero_sysid.parameters import load_vehicle
 from aero_sysid.sampling.atmosphere import isa_density
-from aero_sysid.sampling.vehicle import load_vehicle
 from aero_sysid.sim.aerodynamics import COEFFICIENT_NAMES, INPUT_NAMES
 from aero_sysid.sim.bag_export import START_TIME_NS, write_bag
 from aero_sysid.sim.flight import simulate
@@ -184,15 +185,38 @@ def test_simulate_command_writes_a_bag_and_refuses_bad_input(tmp_path, vehicle_f
     assert "--noise 'loud'" in capsys.readouterr().err
 
 
-def test_make_bags_regenerates_every_shipped_bag_bit_for_bit(tmp_path, bags, manifest,
-                                                             vehicle_file):
+def test_shipped_bag_files_match_the_manifest(bags, manifest):
     assert set(manifest['bags']) == set(SCENARIOS)
-    assert cli.main(['make-bags', '--out', str(tmp_path), '--vehicle', str(vehicle_file)]) == 0
-    fresh = json.loads((tmp_path / 'MANIFEST.json').read_text())
-    assert fresh['bags'] == manifest['bags'] and fresh['vehicle'] == manifest['vehicle']
     for name, entry in manifest['bags'].items():
+        assert sorted(entry['files']) == sorted(f.name for f in (bags / name).iterdir())
         for file, digest in entry['files'].items():
-            assert sha256(bags / name / file) == digest, f'{name}/{file}'
-            assert sha256(tmp_path / name / file) == digest, f'{name}/{file}'
+            assert sha256(bags / name / file) == digest, f'{name}/{file}'   # the same bytes
     total = sum(f.stat().st_size for f in bags.rglob('*') if f.is_file())
     assert total <= 10_000_000
+
+
+def test_make_bags_regenerates_every_shipped_bag_s_decoded_content(tmp_path, bags, manifest,
+                                                                   vehicle_file):
+    # The bytes are the CPU's (numpy/libm kernels differ in the last bit); the decoded content
+    # is every machine's: topics, counts, stamps and labels exactly, floats within BAG_RTOL
+    # (1e-9) of each field's scale (measured <= 1e-14 under the three kernel settings).
+    assert cli.main(['make-bags', '--out', str(tmp_path), '--vehicle', str(vehicle_file),
+                     '--compare', str(bags)]) == 0
+    fresh = json.loads((tmp_path / 'MANIFEST.json').read_text())
+    assert fresh['vehicle'] == manifest['vehicle']
+    for name, entry in manifest['bags'].items():
+        mine = fresh['bags'][name]
+        assert (mine['description'], mine['duration_s']) == (entry['description'],
+                                                             entry['duration_s'])
+        assert sorted(mine['files']) == sorted(entry['files'])
+
+
+def test_bag_differences_names_a_changed_field(tmp_path, short_flight):
+    reference = write_bag(short_flight, tmp_path / 'reference')
+    assert bag_differences(reference, reference) == []
+    flight = copy.deepcopy(short_flight)               # the fixture is shared: change a copy
+    imu = flight.streams['imu'].data
+    key = next(iter(imu))
+    imu[key] = imu[key] * (1 + 100 * BAG_RTOL)         # 100x the tolerance on one field
+    changed = write_bag(flight, tmp_path / 'changed')
+    assert any(line.startswith('imu ') for line in bag_differences(changed, reference))

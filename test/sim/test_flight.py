@@ -7,8 +7,8 @@ import pytest
 
 from aero_sysid.errors import ConfigError
 from aero_sysid.messages import frames
+from aero_sysid.parameters import load_vehicle
 from aero_sysid.sampling.atmosphere import GRAVITY
-from aero_sysid.sampling.vehicle import load_vehicle
 from aero_sysid.sim import excitation
 from aero_sysid.sim.aircraft import Aircraft
 from aero_sysid.sim.flight import simulate, STEP

@@ -17,7 +17,7 @@ import pytest
 
 from aero_sysid.errors import ConfigError
 from aero_sysid.identification.baselines import OlsModel
-from aero_sysid.sampling.vehicle import load_vehicle
+from aero_sysid.parameters import load_vehicle
 from aero_sysid.sim.aerodynamics import COEFFICIENT_NAMES, INPUT_NAMES, RpvAerodynamics
 from aero_sysid.studies.rpv_study import (
     ASSESSED,

@@ -8,7 +8,7 @@ from typing import Any, Mapping
 
 from aero_sysid.identification.network import ACTIVATIONS
 from aero_sysid.identification.training import LOSSES, TrainingConfig
-from aero_sysid.nodes.parameters import ParameterSpec
+from aero_sysid.parameters import ParameterSpec
 
 _DEFAULT_TRAINING = TrainingConfig()
 # Architecture and seed are fixed for a trainer's life (a checkpoint must match them); the

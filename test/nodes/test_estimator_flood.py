@@ -1,0 +1,89 @@
+"""A flooded estimator keeps its memory bounded (drops, never queues); Ctrl-C ends it quietly.
+
+The flood is 10 000 state messages/s (imu, odom, controls at 3 333 Hz each: more than 10x the
+shipped 100 Hz of every topic), sent as CDR bytes with current stamps for 8 s. Before the fix
+rclpy's EventsExecutor queued an event per message the node could not keep up with: the
+resident set grew by about 1 MB/s for as long as the flood lasted.
+"""
+
+from pathlib import Path
+import signal
+import time
+
+from nav_msgs.msg import Odometry
+import numpy as np
+import pytest
+from sensor_msgs.msg import Imu, JointState
+import yaml
+
+from aero_sysid.identification.checkpoint import save_model
+from aero_sysid.messages.bagio import TYPESTORE
+from aero_sysid.parameters import load_vehicle
+from aero_sysid.sampling.sampler import CoefficientSampler, SamplerConfig
+
+from flight_messages import AnalyticFlight
+from model_factories import fitted_model
+from ros_helpers import BIN, GraphProbe, interrupt, REPO, start, unique, wait_for
+
+pytestmark = pytest.mark.ros
+
+VEHICLE = load_vehicle(REPO / 'config' / 'rpv.yaml')
+FLIGHT = AnalyticFlight()
+NS = 1_000_000_000
+KINDS = {'imu': Imu, 'odom': Odometry, 'controls': JointState}
+RATE_HZ = 3333.0            # per topic
+FLOOD_S = 8.0
+# Resident-set growth allowed between 2 s into the flood and its end. Measured after the fix:
+# 0.2-1.2 MB (allocator warm-up); before it: 6 MB (1 MB/s). The README's bound is 20 MB.
+GROWTH_MB = 3.0
+
+
+def _rss_mb(pid: int) -> float:
+    for line in Path(f'/proc/{pid}/status').read_text().splitlines():
+        if line.startswith('VmRSS:'):
+            return int(line.split()[1]) / 1024
+    raise AssertionError('no VmRSS')
+
+
+def test_an_estimator_flooded_at_10x_its_rates_keeps_its_memory_bounded(tmp_path):
+    sampler = CoefficientSampler(VEHICLE, SamplerConfig(with_coefficients=False))
+    x = np.stack([s.inputs for k in range(400) for kind in KINDS
+                  for s in sampler.add(kind, FLIGHT.message(kind, NS + k * 10**7))])
+    model = tmp_path / 'model.pt'
+    save_model(fitted_model(sampler.input_names, ('CL', 'CD', 'Cm'), x), model)
+    params = tmp_path / 'vehicle.yaml'
+    params.write_text(yaml.safe_dump({'/**': {'ros__parameters': {
+        'vehicle': VEHICLE.to_parameters()}}}))
+    name = unique('estimator')
+    probe = GraphProbe()
+    estimator = start([BIN / 'estimator', '--ros-args', '--params-file', params,
+                       '-p', f'model:={model}', '-p', 'use_model_topic:=false',
+                       '-r', f'__node:={name}'])
+    pubs = {k: probe.node.create_publisher(cls, k, 10) for k, cls in KINDS.items()}
+    templates = {k: FLIGHT.message(k, NS) for k in KINDS}
+    raw = {k: bytearray(TYPESTORE.serialize_cdr(m, m.__msgtype__)) for k, m in templates.items()}
+    try:
+        assert wait_for(lambda: probe.node_ready(name), 20), 'estimator never appeared'
+        assert wait_for(lambda: all(p.get_subscription_count() for p in pubs.values()), 5)
+        start_s = time.monotonic()
+        due, baseline, flooded = start_s, None, None
+        while (now := time.monotonic()) - start_s < FLOOD_S + 0.5:
+            while due <= now:                  # every message due by now: the rate holds
+                sec, nanosec = divmod(time.time_ns(), NS)
+                for kind, data in raw.items():   # header.stamp: the first 8 bytes after CDR's 4
+                    data[4:8], data[8:12] = sec.to_bytes(4, 'little'), nanosec.to_bytes(4,
+                                                                                         'little')
+                    pubs[kind].publish(bytes(data))
+                due += 1.0 / RATE_HZ
+            if baseline is None and now - start_s > 2.0:
+                baseline = _rss_mb(estimator.pid)
+            if flooded is None and now - start_s > FLOOD_S:
+                flooded = _rss_mb(estimator.pid)
+                estimator.send_signal(signal.SIGINT)   # Ctrl-C in mid-flood: quiet, exit 0
+            time.sleep(0.0002)
+    finally:
+        code, _, err = interrupt(estimator)
+        probe.close()
+    assert code == 0 and 'Traceback' not in err and 'Exception in' not in err, err
+    assert baseline is not None and flooded is not None
+    assert flooded - baseline < GROWTH_MB, (baseline, flooded)
