@@ -26,6 +26,7 @@ COMMANDS = {
     'lift-curve': ('lift_curve', "the paper's lift-curve example (section 4.1), with figures"),
     'rpv-study': ('rpv_study', "the paper's RPV study (section 4.2): network vs OLS vs truth"),
     'noise-sweep': ('noise_sweep', 'network vs OLS accuracy over noise levels 0x, 1x, 2x, 4x'),
+    'outside-fdm': ('outside_fdm', 'network vs OLS vs truth on JSBSim development aircraft'),
     'play': ('play', 'publish a bag on its topics with its original timing (like ros2 bag play)'),
     'record': ('record', 'write live topics to a rosbag2'),
     'run': ('run_nodes', 'start sampler, trainer and estimator in one process'),

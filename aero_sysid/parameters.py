@@ -24,7 +24,7 @@ from typing import Any, Mapping, Optional, Sequence
 
 import yaml
 
-from aero_sysid.bounded_read import read_bounded
+from aero_sysid.atomic_file import read_regular_file
 from aero_sysid.errors import ConfigError
 from aero_sysid.sampling.differentiation import MODES
 from aero_sysid.sampling.sampler import SamplerConfig
@@ -156,6 +156,17 @@ VEHICLE_SPECS = tuple(
                   _VEHICLE_TEXT[f.name], read_only=True, kind='double')
     for f in fields(Vehicle))
 
+# Sensor positions (offline commands; the live nodes take the sensors to be at the CG).
+GEOMETRY_SPECS = (
+    ParameterSpec('vehicle.imu_position', [0.0, 0.0, 0.0],
+                  'IMU relative to the CG, base_link (m)', read_only=True, kind='double_array'),
+    ParameterSpec('vehicle.air_data_position', [0.0, 0.0, 0.0],
+                  'air-velocity/vane sensor relative to the CG, base_link (m)', read_only=True,
+                  kind='double_array'),
+    ParameterSpec('vehicle.upwash', 1.0, 'the vane reads upwash × the local angle of attack',
+                  read_only=True, kind='double'),
+)
+
 
 def vehicle_from(values: Mapping[str, Any]) -> Vehicle:
     """Build the Vehicle from the ``vehicle.*`` parameters (its own validation names the field)."""
@@ -184,6 +195,14 @@ def sampler_specs(defaults: SamplerConfig = SamplerConfig()) -> tuple[ParameterS
                       read_only=True),
         ParameterSpec('sampler.order', d.order,
                       'Savitzky-Golay polynomial degree', minimum=1, read_only=True),
+        ParameterSpec('sampler.window_s', d.window_s,
+                      'Savitzky-Golay window in seconds, resolved from the measured IMU rate '
+                      '(offline commands; 0 = use sampler.window)', minimum=0.0,
+                      read_only=True),
+        ParameterSpec('sampler.gap_periods', d.gap_periods,
+                      "largest gap as a multiple of the slowest stream's median period "
+                      '(offline commands; 0 = use sampler.max_gap)', minimum=0.0,
+                      read_only=True),
         ParameterSpec('sampler.max_gap', d.max_gap,
                       'largest gap between a sample and the records interpolated onto it, s',
                       minimum=0.0),
@@ -293,7 +312,13 @@ def read_parameter_file(path: 'str | Path') -> dict[str, Any]:
             not YAML, recursive, or not a mapping of node sections.
     """
     p = Path(path)
-    data = read_bounded(p, MAX_FILE_BYTES, 'parameter file', ConfigError)
+    try:
+        data = read_regular_file(p, MAX_FILE_BYTES)
+    except FileNotFoundError:
+        raise ConfigError(f'{p}: parameter file not found') from None
+    except OSError as exc:
+        reason = exc.strerror or str(exc).removeprefix(f'{p}: ')
+        raise ConfigError(f'{p}: cannot read parameter file ({reason})') from None
     try:
         text = data.decode('utf-8')
     except UnicodeDecodeError as exc:

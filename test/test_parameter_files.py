@@ -131,7 +131,7 @@ def test_no_unbounded_read(tmp_path):
     big = tmp_path / 'big.yaml'
     with open(big, 'wb') as f:
         f.truncate(MAX_FILE_BYTES + 1)   # sparse: no time spent writing it
-    with pytest.raises(ConfigError, match='larger than the 1048576-byte limit'):
+    with pytest.raises(ConfigError, match='more than the limit of 1048576'):
         read_parameter_file(big)
     with pytest.raises(ConfigError, match='not a regular file'):
         read_parameter_file('/dev/zero')
@@ -143,7 +143,7 @@ def test_no_unbounded_read(tmp_path):
     assert time.monotonic() - started < 5.0   # a guard against a hang, not a speed claim
     with pytest.raises(ConfigError, match='parameter file not found'):
         read_parameter_file(tmp_path / 'missing.yaml')
-    with pytest.raises(ConfigError, match='not a regular file'):
+    with pytest.raises(ConfigError, match='Is a directory'):
         read_parameter_file(tmp_path)
 
 

@@ -34,11 +34,11 @@ from aero_sysid.sim.scenarios import scenario, SCENARIOS
 
 MANIFEST = 'MANIFEST.json'
 # Float fields of a regenerated bag agree with the shipped one to this fraction of the field's
-# largest magnitude. Measured across CPU kernels (native, MKL_CBWR=COMPATIBLE / Prescott,
-# AVX2 / Haswell): at most ~1e-13 (last-bit differences of numpy/libm, grown over a 50 s
-# integration of damped dynamics); 1e-9 leaves four orders of margin and is still far below
-# the realistic sensor noise (~1e-3 of each signal), so any real change of the simulation
-# fails it.
+# largest magnitude. Measured against the shipped bags (written on another CPU), natively and
+# under MKL_CBWR=COMPATIBLE / Prescott and AVX2 / Haswell: at most 8.3e-15 (last-bit
+# differences of numpy/libm kernels, carried through a 50 s integration of damped dynamics);
+# 1e-9 leaves five orders of margin and is far below the realistic sensor noise (~1e-3 of each
+# signal), so a real change of the simulation fails it.
 BAG_RTOL = 1e-9
 
 

@@ -24,8 +24,8 @@ from aero_sysid.atomic_file import atomic_write_text
 from aero_sysid.errors import ConfigError
 from aero_sysid.messages.topics import add_topic_arguments, topic_names, TopicNames
 from aero_sysid.parameters import (
+    GEOMETRY_SPECS,
     node_values,
-    ParameterSpec,
     sampler_config_from,
     TRAINING_SAMPLER_SPECS,
     vehicle_from,
@@ -37,17 +37,6 @@ from aero_sysid.sampling.samples import FLAG_NAMES, SampleSet
 from aero_sysid.sampling.vehicle import SensorGeometry, Vehicle
 
 NODE_NAME = 'sampler'    # the section the offline commands read, as the live sampler node does
-GEOMETRY_SPECS = (
-    ParameterSpec('vehicle.imu_position', [0.0, 0.0, 0.0],
-                  'IMU relative to the CG, base_link (m)', read_only=True, kind='double_array'),
-    ParameterSpec('vehicle.air_data_position', [0.0, 0.0, 0.0],
-                  'air-velocity/vane sensor relative to the CG, base_link (m)', read_only=True,
-                  kind='double_array'),
-    ParameterSpec('vehicle.upwash', 1.0, 'the vane reads upwash × the local angle of attack',
-                  read_only=True, kind='double'),
-)
-
-
 @dataclass(frozen=True)
 class OfflineSettings:
     """What an offline command samples with: vehicle, sampler settings, sensor geometry."""

@@ -62,10 +62,14 @@ def save_model(model: AeroModel, path: PathLike) -> None:
     """Write ``model`` to the checkpoint file ``path`` atomically, if it would load again.
 
     Raises:
-        CheckpointError: the model fails a check of :func:`load_model` (nothing is written),
-            or the folder does not exist or cannot be written.
+        CheckpointError: the model fails a check of :func:`load_model` (nothing is written);
+            ``path`` exists but is not a checkpoint (never replaced); the folder does not exist
+            or cannot be written.
 
     """
+    if os.path.lexists(path) and not is_checkpoint(path):
+        raise CheckpointError(f'{os.fspath(path)}: is not an {FORMAT} checkpoint; refusing to '
+                              'replace it')
     data = model_to_bytes(model)
     try:
         _decode(data, f'{path} (not written)', None, None)

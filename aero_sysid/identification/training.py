@@ -22,7 +22,8 @@ Both train an :class:`~aero_sysid.identification.network.EnsembleMLP` on standar
    samples (validation blocks and gaps included), each member for its selected number of
    epochs, so the final model — like the OLS it is compared with — uses every sample. A refit
    that moves an output by more than ``REFIT_DRIFT`` of the validated network's departure from
-   OLS is not the network the guard validated: the validated network is kept instead.
+   OLS is not the network the guard validated: with the guard on, the validated network is
+   kept instead.
 
 The loss is the sample-weighted mean squared error or, with ``loss='huber'``, the Huber loss with
 a threshold of ``huber_delta`` robust residual standard deviations (so rare spikes of tens of σ
@@ -681,7 +682,7 @@ def _fit(samples: SampleSet, prob: _Problem, in_scaler: Standardiser,
         _train(net, prob_all, config, deadline=None, progress=None, generator=generator,
                stop_at=run.member_best, polish=run.polished)
         _fall_back(net, lose, prob_all.slope, prob_all.intercept)
-        if _refit_drifted(selected, net, prob):
+        if config.guard_ols and net.linear_path and _refit_drifted(selected, net, prob):
             net, refit = selected, False
     names = tuple(samples.coefficient_names[j] for j in lose)
     return _Fit(net, run, val_rmse, ols_rmse, names, val_loss, refit)
@@ -757,11 +758,18 @@ def _metadata(config: TrainingConfig, report: TrainingReport) -> dict[str, Any]:
 
 
 def fit_model(samples: SampleSet, config: TrainingConfig, *,
-              progress: Optional[Progress] = None) -> tuple[AeroModel, TrainingReport]:
+              progress: Optional[Progress] = None,
+              validation: Optional[SampleSet] = None) -> tuple[AeroModel, TrainingReport]:
     """Train a model on all inputs and coefficients of ``samples`` (time-ordered).
 
     ``progress(epoch, train_loss, val_loss)`` is called after every epoch of the selection run
     (val_loss NaN without validation). Rows with a non-finite value are dropped.
+
+    ``validation``: a separate record (e.g. another flight; its inputs and coefficients are
+    selected by name) that replaces the validation blocks: every sample of ``samples`` is
+    trained on, early stopping and the OLS guard judge on ``validation``, the guard falls back
+    to the OLS fit of ``samples`` alone, and there is no refit (``config.validation_blocks``,
+    ``validation_fraction`` and ``refit`` are then unused).
 
     Raises:
         TrainingError: fewer finite samples than the model has linear parameters + 2.
@@ -771,9 +779,20 @@ def fit_model(samples: SampleSet, config: TrainingConfig, *,
     samples = _check_samples(samples, len(samples.input_names) + 3)
     with torch_threads(1):
         generator = torch.Generator().manual_seed(config.seed)
-        prob, in_scaler, out_scaler = _prepare(samples, config, _split(samples, config))
-        fit = _fit(samples, prob, in_scaler, out_scaler, config, warm=None,
-                   generator=generator, deadline=None, progress=progress)
+        if validation is None:
+            prob, in_scaler, out_scaler = _prepare(samples, config, _split(samples, config))
+            fit = _fit(samples, prob, in_scaler, out_scaler, config, warm=None,
+                       generator=generator, deadline=None, progress=progress)
+        else:
+            held = _check_samples(validation.select(samples.input_names,
+                                                    samples.coefficient_names), 1)
+            joined = SampleSet.concatenate([samples, held])
+            index = np.arange(len(joined))
+            prob, in_scaler, out_scaler = _prepare(joined, config, (index[:len(samples)],
+                                                                    index[len(samples):]))
+            prob.slope_all, prob.intercept_all = prob.slope, prob.intercept
+            fit = _fit(joined, prob, in_scaler, out_scaler, replace(config, refit=False),
+                       warm=None, generator=generator, deadline=None, progress=progress)
     report = _report(fit, prob, len(samples), start)
     model = _build(fit.net, samples, in_scaler, out_scaler, config, 0,
                    _metadata(config, report))

@@ -22,9 +22,12 @@ so in ``/diagnostics`` until it resumes, and, since samples are aligned by stamp
 estimate that would need it. Estimates resume with the topic's data.
 
 The model comes from the ``model`` parameter (a checkpoint file, loaded at start-up and again
-whenever the parameter is set) and, unless ``use_model_topic`` is false, from the trainer's
-latched ``model`` topic. A new version is swapped in between two samples, so no state message
-is dropped; a corrupt or mismatched model is refused and the last good one kept.
+whenever the parameter is set; a regular file of bounded size only, so a FIFO or device is
+refused at once with the reason and the node keeps serving) and, unless ``use_model_topic`` is
+false, from the trainer's latched ``model`` topic. A new version is swapped in between two
+samples, so no state message is dropped; a corrupt or mismatched model is refused and the last
+good one kept. A model that records other vehicle constants than this node's ``vehicle.*`` is
+used, with a warning.
 """
 
 from collections import Counter
@@ -38,7 +41,11 @@ from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 from aero_sysid.errors import CheckpointError, ConfigError
 from aero_sysid.estimation.estimator import Estimate, Estimator
 from aero_sysid.health import ERROR, Health, Rates, STALE, Status, summarise
-from aero_sysid.identification.checkpoint import load_model, model_from_bytes
+from aero_sysid.identification.checkpoint import (
+    load_model,
+    model_from_bytes,
+    vehicle_mismatch,
+)
 from aero_sysid.identification.model import AeroModel
 from aero_sysid.messages import cdr
 from aero_sysid.messages.arrays import ArraySerialiser
@@ -144,6 +151,9 @@ class EstimatorNode(Node):
         self._counts['models'] += 1
         self.get_logger().info(f'model version {model.version} from {source}: '
                                f'{",".join(model.output_names)} of {",".join(model.input_names)}')
+        mismatch = vehicle_mismatch(model, vehicle_from(self._params.values()).to_parameters())
+        if mismatch:
+            self.get_logger().warning(f'{mismatch} (this node has the vehicle.* parameters)')
 
     # --- estimates ---------------------------------------------------------------------------
 

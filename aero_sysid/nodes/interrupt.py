@@ -2,10 +2,13 @@
 
 rclpy's own handler shuts the context down the moment the signal arrives, so a loop that is
 still publishing or writing a bag fails half way; these loops initialise rclpy without signal
-handlers and poll :attr:`StopRequest.requested` instead.
+handlers and poll :attr:`StopRequest.requested` instead. Before any such loop exists (a node
+executable still importing torch and rclpy), :func:`quiet_keyboard_interrupt` keeps Ctrl-C from
+printing a traceback.
 """
 
 import signal
+import sys
 from types import FrameType, TracebackType
 from typing import Any, Optional
 
@@ -31,3 +34,21 @@ class StopRequest:
                  tb: Optional[TracebackType]) -> None:
         for sig, handler in self._previous.items():
             signal.signal(sig, handler)
+
+
+def _quiet_hook(previous: Any) -> Any:
+    def hook(exc_type: type, exc: BaseException, tb: Optional[TracebackType]) -> None:
+        if not issubclass(exc_type, KeyboardInterrupt):
+            previous(exc_type, exc, tb)
+    hook.quiet_keyboard_interrupt = True  # type: ignore[attr-defined]
+    return hook
+
+
+def quiet_keyboard_interrupt() -> None:
+    """Make an uncaught KeyboardInterrupt end the process without a traceback (once per process).
+
+    Python still exits as killed by SIGINT (status 130 in a shell); every other uncaught
+    exception is reported as before.
+    """
+    if not getattr(sys.excepthook, 'quiet_keyboard_interrupt', False):
+        sys.excepthook = _quiet_hook(sys.excepthook)

@@ -78,6 +78,9 @@ class StateInput:
         self._backlog: deque[tuple[str, bytes]] = deque()
         self._credit_s = BURST_S
         self._credit_at = time.perf_counter()
+        self._backlog_timer = node.create_timer(BURST_S, self._process_backlog)
+        self._backlog_timer.cancel()
+        self._timer_armed = False
         self._subs = {kind: node.create_subscription(cls, kind, partial(self._on_message, kind),
                                                      STATE_QOS, raw=True)
                       for kind, cls in STATE_TYPES.items()}
@@ -111,6 +114,7 @@ class StateInput:
         :data:`BACKLOG` messages (the oldest dropped and counted 'input_overflow'), and spends at
         most :data:`BUSY_FRACTION` of the time processing it (a burst of :data:`BURST_S` first,
         so a node that keeps up never waits): the rest of the time empties the executor's queue.
+        What the credit leaves is processed by later messages or, if none comes, a timer.
         """
         backlog = self._backlog
         backlog.append((kind, data))
@@ -133,6 +137,11 @@ class StateInput:
                                          n=dropped)
             if warning:
                 self._node.get_logger().warning(warning)
+        self._process_backlog()
+
+    def _process_backlog(self) -> None:
+        """Process queued messages while the time credit lasts; the timer takes the rest."""
+        backlog = self._backlog
         now = time.perf_counter()
         credit = min(BURST_S, self._credit_s + (now - self._credit_at) * BUSY_FRACTION)
         while backlog and credit > 0.0:
@@ -141,6 +150,12 @@ class StateInput:
             credit -= end - now
             now = end
         self._credit_s, self._credit_at = credit, now
+        if bool(backlog) != self._timer_armed:   # armed only while messages wait: none may come
+            self._timer_armed = bool(backlog)        # to process the rest
+            if backlog:
+                self._backlog_timer.reset()
+            else:
+                self._backlog_timer.cancel()
 
     def _add(self, kind: str, data: bytes) -> None:
         sampler = self.sampler

@@ -10,7 +10,6 @@ Frames: ``imu``/``air_velocity``/``thrust`` in ``base_link``; ``odom`` in ``odom
 child ``base_link``. The IMU orientation is unset (``orientation_covariance[0] = -1``).
 """
 
-import functools
 from pathlib import Path
 from typing import Any, Callable
 
@@ -129,28 +128,27 @@ def _recorder_builders(streams: dict[str, tuple[np.ndarray, dict[str, Any]]]
                        ) -> dict[str, tuple[np.ndarray, Callable[[int, int], Any]]]:
     """The mass and static air-data topics of an emulated recorder (when it has them)."""
     out: dict[str, tuple[np.ndarray, Callable[[int, int], Any]]] = {}
+    if 'mass' in streams:
+        stamps, d = streams['mass']
 
-    def mass(i: int, t: int, d: dict[str, Any]) -> Any:
-        return _T['std_msgs/msg/Float64'](data=d['data'][i])
+        def mass(i: int, t: int, d: dict[str, Any] = d) -> Any:
+            return _T['std_msgs/msg/Float64'](data=d['data'][i])
+        out['mass'] = (stamps, mass)
+    if 'static_temperature' in streams:
+        stamps, d = streams['static_temperature']
 
-    def temperature(i: int, t: int, d: dict[str, Any]) -> Any:
-        return _T['sensor_msgs/msg/Temperature'](header=_header(t, 'base_link'),
-                                                 temperature=d['temperature'][i], variance=0.0)
+        def temperature(i: int, t: int, d: dict[str, Any] = d) -> Any:
+            return _T['sensor_msgs/msg/Temperature'](
+                header=_header(t, 'base_link'), temperature=d['temperature'][i], variance=0.0)
+        out['static_temperature'] = (stamps, temperature)
+    if 'static_pressure' in streams:
+        stamps, d = streams['static_pressure']
 
-    def pressure(i: int, t: int, d: dict[str, Any]) -> Any:
-        return _T['sensor_msgs/msg/FluidPressure'](header=_header(t, 'base_link'),
-                                                   fluid_pressure=d['pressure'][i], variance=0.0)
-    for topic, build in (('mass', mass), ('static_temperature', temperature),
-                         ('static_pressure', pressure)):
-        if topic in streams:
-            stamps, d = streams[topic]
-            out[topic] = (stamps, functools.partial(_call, build, d))
+        def pressure(i: int, t: int, d: dict[str, Any] = d) -> Any:
+            return _T['sensor_msgs/msg/FluidPressure'](
+                header=_header(t, 'base_link'), fluid_pressure=d['pressure'][i], variance=0.0)
+        out['static_pressure'] = (stamps, pressure)
     return out
-
-
-def _call(build: Callable[[int, int, dict[str, Any]], Any], d: dict[str, Any], i: int,
-          t: int) -> Any:
-    return build(i, t, d)
 
 
 def write_bag(record: FlightRecord, out: 'str | Path', *, storage: str = 'mcap',

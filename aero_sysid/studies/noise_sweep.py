@@ -27,6 +27,7 @@ from aero_sysid.studies.rpv_study import (
     StudyConfig,
     StudyResult,
 )
+from aero_sysid.studies.seed_spread import nrms_difference_standard_error
 
 FACTORS = (0.0, 1.0, 2.0, 4.0)
 FLIGHTS = ('baseline', 'validation')       # scenarios <flight>_noisy, at each factor
@@ -103,7 +104,16 @@ def format_table(factors: Sequence[float], results: Sequence[StudyResult]) -> st
 
 
 def to_dict(factors: Sequence[float], results: Sequence[StudyResult]) -> dict[str, Any]:
-    """JSON-able summary: per factor, the comparison's summary."""
+    """JSON-able summary: per factor, the comparison's summary.
+
+    Each factor's ``nrms_difference_standard_error`` holds, per coefficient, the standard error
+    of network − OLS NRMS on the validation flight (:mod:`aero_sysid.studies.seed_spread`).
+    """
+    out = {}
+    for f, r in zip(factors, results):
+        out[label(f)] = r.to_dict()
+        out[label(f)]['nrms_difference_standard_error'] = {
+            c: nrms_difference_standard_error(r.validation, c) for c in COEFFICIENTS}
     return {'factors': list(factors),
             'flights': {f: f'{f}_noisy scenario at each factor' for f in FLIGHTS},
-            'results': {label(f): r.to_dict() for f, r in zip(factors, results)}}
+            'results': out}

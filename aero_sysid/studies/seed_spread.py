@@ -34,6 +34,10 @@ from aero_sysid.studies.rpv_study import (
 
 COEFFICIENTS = ('CL', 'Cm')
 BOOTSTRAP = 200          # block-bootstrap resamples of a median's difference
+# The same linear model evaluated by torch (the network's linear path) and by numpy (OlsModel):
+# predictions agree to ~1e-13 relative (float64 rounding of a 6-term affine map, standardised
+# and unstandardised); 1e-9 of a figure is that with margin, and 1e-5 below any real loss.
+SAME_MODEL = 1e-9
 
 
 def _block(d: np.ndarray) -> int:
@@ -98,8 +102,18 @@ class Margin:
 
     @property
     def loses(self) -> bool:
-        """True when the network is worse than OLS by more than one standard error."""
-        return self.network > self.ols + self.standard_error
+        """True when the network is worse than OLS by more than one standard error.
+
+        Plus :data:`SAME_MODEL` × the OLS figure: where the guard handed a coefficient to OLS
+        the network computes the same linear model in torch (the standard error is then 0),
+        and the two figures differ by rounding only.
+        """
+        return self.network > self.ols + self.standard_error + SAME_MODEL * abs(self.ols)
+
+    @property
+    def is_coefficient(self) -> bool:
+        """True for an NRMS figure, False for a linear-region derivative."""
+        return self.figure.startswith('nrms_')
 
 
 def margins(comparison: str, evaluation: Evaluation, seed: int) -> list[Margin]:

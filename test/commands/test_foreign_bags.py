@@ -89,7 +89,7 @@ def write_bag(out: Path, storage: str, rename: Callable[[str], str], *, version:
                             store.serialize_cdr(msg, SECRET)))
         topics['/vendor/secret'] = None
     records.sort(key=lambda r: r[0])
-    writer = Writer(out, version=version,  # type: ignore[arg-type]
+    writer = Writer(out, version=version,
                     storage_plugin={'mcap': StoragePlugin.MCAP,
                                     'sqlite3': StoragePlugin.SQLITE3}[storage])
     if compression:

@@ -8,6 +8,7 @@ resident set grew by about 1 MB/s for as long as the flood lasted.
 
 from pathlib import Path
 import signal
+import subprocess
 import time
 
 from nav_msgs.msg import Odometry
@@ -62,11 +63,12 @@ def test_an_estimator_flooded_at_10x_its_rates_keeps_its_memory_bounded(tmp_path
     pubs = {k: probe.node.create_publisher(cls, k, 10) for k, cls in KINDS.items()}
     templates = {k: FLIGHT.message(k, NS) for k in KINDS}
     raw = {k: bytearray(TYPESTORE.serialize_cdr(m, m.__msgtype__)) for k, m in templates.items()}
+    baseline = flooded = None   # RSS, MB
     try:
         assert wait_for(lambda: probe.node_ready(name), 20), 'estimator never appeared'
         assert wait_for(lambda: all(p.get_subscription_count() for p in pubs.values()), 5)
         start_s = time.monotonic()
-        due, baseline, flooded = start_s, None, None
+        due = start_s
         while (now := time.monotonic()) - start_s < FLOOD_S + 0.5:
             while due <= now:                  # every message due by now: the rate holds
                 sec, nanosec = divmod(time.time_ns(), NS)
@@ -82,8 +84,15 @@ def test_an_estimator_flooded_at_10x_its_rates_keeps_its_memory_bounded(tmp_path
                 estimator.send_signal(signal.SIGINT)   # Ctrl-C in mid-flood: quiet, exit 0
             time.sleep(0.0002)
     finally:
-        code, _, err = interrupt(estimator)
+        if flooded is None:      # failed before the Ctrl-C: interrupt it now
+            interrupt(estimator)
         probe.close()
+    try:
+        _, err = estimator.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        estimator.kill()
+        _, err = estimator.communicate()
+    code = estimator.returncode
     assert code == 0 and 'Traceback' not in err and 'Exception in' not in err, err
     assert baseline is not None and flooded is not None
     assert flooded - baseline < GROWTH_MB, (baseline, flooded)

@@ -333,7 +333,7 @@ def test_the_trainer_drops_non_finite_samples_and_still_trains(context):
 
 @pytest.mark.parametrize('exe, override, expected', [
     ('sampler', 'vehicle.wing_area:=0.0', 'vehicle.wing_area must be positive'),
-    ('sampler', 'sampler.max_gap:=.nan', 'sampler.max_gap: must be >= 0, got nan'),
+    ('sampler', 'sampler.max_gap:=.nan', 'sampler.max_gap: must be finite, got nan'),
     ('sampler', 'sampler.max_specific_force:=-1.0', 'sampler.max_specific_force: must be >= 0'),
     ('estimator', 'source_timeout:=0.0', 'source_timeout: must be >= 0.01'),
     ('estimator', 'sampler.inputs:=[alpha, gamma]', 'sampler.inputs: unknown name(s) gamma'),
@@ -361,8 +361,12 @@ def test_a_refused_parameter_change_leaves_the_sampler_serving(context):
         driver.send([(kind, msg) for kind, _, msg in messages(60)])
     finally:
         driver.close()
-    assert node._input.sampler.config == SamplerConfig()
-    assert len(driver.received['samples']) == 60 - 10     # causal window 11: 10 warm-up
+    # The sampler node's own defaults (training data: centred over 9 samples), unchanged.
+    config = SamplerConfig(differentiator='centred', window=9, order=2)
+    assert node._input.sampler.config == config
+    core = CoefficientSampler(VEHICLE, config)   # the same messages through the core alone
+    assert len(driver.received['samples']) == sum(
+        len(core.add(kind, msg)) for kind, _, msg in messages(60))
 
 
 def test_every_queue_is_keep_last_and_bounded(context, model_file):

@@ -42,7 +42,12 @@ from aero_sysid.nodes.qos import MODEL_QOS
 from aero_sysid.nodes.sampler_node import SamplerNode
 from aero_sysid.nodes.state_input import STATE_TYPES
 from aero_sysid.nodes.trainer_node import TrainerNode
-from aero_sysid.parameters import load_vehicle, node_values, sampler_config_from, SAMPLER_SPECS
+from aero_sysid.parameters import (
+    load_vehicle,
+    node_values,
+    sampler_config_from,
+    TRAINING_SAMPLER_SPECS,
+)
 from aero_sysid.sampling.sampler import CoefficientSampler, sample_bag, SamplerConfig
 from aero_sysid.sampling.samples import SampleSet
 
@@ -244,7 +249,7 @@ def test_estimator_swaps_models_from_the_topic_and_refuses_a_corrupt_one(flight,
 
 
 def test_sampler_node_publishes_the_offline_samples(flight, context):
-    values = node_values(PARAMS, 'sampler', SAMPLER_SPECS)
+    values = node_values(PARAMS, 'sampler', TRAINING_SAMPLER_SPECS)
     values['sampler.thrust'] = 'require'   # 'auto' would sample the first stamp before thrust
     overrides = _vehicle_overrides() + [Parameter(k, value=v) for k, v in values.items()]
     node = SamplerNode(context=context, parameter_overrides=overrides)

@@ -138,6 +138,10 @@ def test_offset_imu_and_boom_vane_are_corrected(flight, vehicle, tmp_path, name)
         for i in inputs:
             # derivative within 10 % of the one the flight without offsets gives (the target)
             assert got[i] == pytest.approx(want[i], rel=0.10), (coefficient, i)
+    # Uncorrected, the vane's ω × r (q times its 1.2 m arm) biases the lift slope and the pitch
+    # damping (measured -14 % and +30 %): the test would see a missing correction.
+    for coefficient, i in (('CL', 'alpha'), ('Cm', 'q_hat')):
+        assert abs(_ols(raw, coefficient)[i] / _ols(reference, coefficient)[i] - 1) > 0.10
 
 
 def test_specific_force_at_cg_matches_a_rotating_body():

@@ -1,0 +1,59 @@
+"""``aero-sysid outside-fdm``: the network against OLS on JSBSim development aircraft.
+
+Flies (or reuses, from ``--flights``) each aircraft's training, validation and calm flights, fits
+both models per group and training seed, and writes ``outside_fdm.json``, ``outside_fdm.md``
+(the table) and ``outside_fdm.png`` to ``--out`` (see :mod:`aero_sysid.studies.outside_fdm`).
+"""
+
+import argparse
+import json
+from pathlib import Path
+
+from aero_sysid.atomic_file import atomic_write_text
+from aero_sysid.errors import AeroSysidError, ConfigError
+from aero_sysid.studies.outside_fdm import figure, format_table, run_study, StudyConfig, to_json
+
+SUMMARY, TABLE, FIGURE = 'outside_fdm.json', 'outside_fdm.md', 'outside_fdm.png'
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``aero-sysid outside-fdm``."""
+    default = StudyConfig()
+    parser.add_argument('--out', type=Path, default=Path('out/outside_fdm'),
+                        help='folder for the JSON, table and figure (default out/outside_fdm)')
+    parser.add_argument('--flights', type=Path,
+                        help='folder of the flown bags, reused when present (default: '
+                             'OUT/flights)')
+    parser.add_argument('--aircraft', nargs='+', default=list(default.aircraft), metavar='NAME',
+                        help=f'development aircraft (default: {" ".join(default.aircraft)})')
+    parser.add_argument('--seeds', type=int, nargs='+', default=list(default.seeds),
+                        metavar='N', help='training seeds (default: 0 1 2)')
+    parser.add_argument('--guard', choices=('flight', 'blocks'), default=default.guard,
+                        help='validate early stopping and the OLS guard on a separate flight '
+                             '(default) or on time blocks of the training flight')
+    parser.add_argument('--alpha-dot', action='store_true',
+                        help='add alpha_dot_hat to the longitudinal inputs')
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the study; 0 on success."""
+    out: Path = args.out
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f'--out {out} exists and is not a folder')
+    config = StudyConfig(aircraft=tuple(args.aircraft), seeds=tuple(args.seeds),
+                         guard=args.guard, alpha_dot=args.alpha_dot)
+
+    def progress(line: str) -> None:
+        print(f'outside-fdm: {line}', flush=True)
+    result = run_study(args.flights or out / 'flights', config, progress=progress)
+    table = format_table(result['figures'])
+    print(table)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        figure(result['figures'], out / FIGURE)
+        atomic_write_text(out / TABLE, table + '\n')
+        atomic_write_text(out / SUMMARY, json.dumps(to_json(result), indent=2) + '\n')
+    except OSError as exc:
+        raise AeroSysidError(f'cannot write to {out}: {exc}') from exc
+    print(f'outside-fdm: wrote {out / SUMMARY}, {out / TABLE}, {out / FIGURE}')
+    return 0

@@ -1,0 +1,376 @@
+"""Outside flight models: the network against OLS on JSBSim aircraft nobody here wrote.
+
+Per development aircraft (:data:`~aero_sysid.sim.jsbsim_model.DEVELOPMENT_AIRCRAFT`; the others
+are held back) three flights of the standard card (:func:`~aero_sysid.sim.jsbsim_flight.fly`,
+:data:`FLIGHTS`): ``train`` (realistic sensor noise, moderate turbulence) is what both models are
+fitted to, sampled from the bag with the vehicle file alone and the package's offline sampler
+settings (:func:`~aero_sysid.commands.samples.offline_settings`: centred differentiator over
+0.08 s); ``validation`` (the same conditions, another seed) is what the network's early stopping
+and OLS guard judge on when ``StudyConfig.guard`` is 'flight' (with 'blocks': time blocks of
+``train``, the package default); ``calm`` (another card, calm air, noise-free) is where both are
+scored against JSBSim's own truth at the true state.
+
+Two groups (:data:`GROUPS`) are fitted separately: longitudinal (CL, CD, Cm over α, q̂, V, δe,
+δt, optionally α̇̂) and lateral (CY, Cl, Cn over β, p̂, r̂, δa, δr, and α: the lateral
+derivatives change with α, and the linear region is where α < 10°). Figures: coefficient NRMS
+on ``calm``, and per linear-region derivative (α < 10°) the median absolute and relative error
+against the reference (longitudinal without α̇̂: the quasi-steady reference of
+:func:`~aero_sysid.studies.rpv_study.quasi_steady_derivatives`; otherwise the recorded
+``truth/derivatives``). The perfect-label limit is the same network trained on JSBSim's exact
+coefficients at the true inputs of the ``train`` samples: what the network reaches when the
+labels carry no sensor noise and no differentiation error. Each figure is reported per training
+seed; network − OLS standard errors are those of :mod:`~aero_sysid.studies.seed_spread`.
+"""
+
+from dataclasses import dataclass, field, replace
+import io
+import math
+from pathlib import Path
+import statistics
+import time
+from typing import Any, Callable, Optional, Sequence
+
+from matplotlib.figure import Figure
+import numpy as np
+
+from aero_sysid.atomic_file import atomic_write_bytes
+from aero_sysid.commands.samples import offline_settings, OfflineSettings
+from aero_sysid.errors import BagError, ConfigError
+from aero_sysid.identification.baselines import OlsModel
+from aero_sysid.identification.training import fit_model, TrainingConfig
+from aero_sysid.sampling.sampler import sample_bag
+from aero_sysid.sampling.samples import SampleSet
+from aero_sysid.studies.rpv_study import (
+    ALPHA_DOT,
+    evaluate,
+    Evaluation,
+    Fit,
+    Flight,
+    key,
+    LINEAR_ALPHA,
+    load_flight,
+    QUASI_STEADY_INPUTS,
+)
+from aero_sysid.studies.seed_spread import (
+    linear_difference_standard_error,
+    nrms_difference_standard_error,
+    SAME_MODEL,
+)
+from aero_sysid.studies.truth import read_truth
+
+Progress = Callable[[str], None]
+VEHICLE_FILE = 'vehicle.yaml'
+METHODS = ('network', 'ols', 'perfect')
+
+
+@dataclass(frozen=True)
+class FlightSpec:
+    """One flight of the study: sensor noise level, turbulence level, seed, truth derivatives."""
+
+    noise: str
+    turbulence: str
+    seed: int
+    derivatives: bool
+
+
+FLIGHTS = {'train': FlightSpec('realistic', 'moderate', 1, False),
+           'validation': FlightSpec('realistic', 'moderate', 3, False),
+           'calm': FlightSpec('none', 'none', 2, True)}
+
+
+@dataclass(frozen=True)
+class Group:
+    """Model inputs, coefficients and the assessed (coefficient, input) derivatives."""
+
+    inputs: tuple[str, ...]
+    coefficients: tuple[str, ...]
+    pairs: tuple[tuple[str, str], ...]
+
+
+GROUPS = {
+    'longitudinal': Group(('alpha', 'q_hat', 'airspeed', 'elevator', 'throttle'),
+                          ('CL', 'CD', 'Cm'),
+                          (('CL', 'alpha'), ('Cm', 'alpha'), ('Cm', 'q_hat'), ('Cm', 'elevator'))),
+    'lateral': Group(('alpha', 'beta', 'p_hat', 'r_hat', 'aileron', 'rudder'), ('CY', 'Cl', 'Cn'),
+                     (('Cl', 'p_hat'), ('Cl', 'aileron'), ('Cn', 'r_hat'), ('Cn', 'beta'),
+                      ('Cn', 'rudder'))),
+}
+# The network of the RPV study (32x32, weight decay 1e-5, three members); early stopping after
+# 100 stale epochs keeps a 100 s, 50 Hz flight's fit well inside a minute on one core.
+TRAINING = TrainingConfig(hidden=(32, 32), weight_decay=1e-5, ensemble=3, max_epochs=1500,
+                          patience=100, validation_blocks=3, seed=0)
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """Aircraft, training seeds, flight length (s) and rate (Hz), training and guard settings.
+
+    ``guard``: 'flight' (validate on the separate ``validation`` flight) or 'blocks' (time
+    blocks of the training flight). ``alpha_dot``: add α̇̂ to the longitudinal inputs.
+    """
+
+    aircraft: tuple[str, ...] = ('pa28', 'c310', '737', 'T37', 'A4', 'DHC6', 'J3Cub')
+    seeds: tuple[int, ...] = (0, 1, 2)
+    duration: float = 100.0
+    rate: float = 50.0
+    training: TrainingConfig = TRAINING
+    guard: str = 'flight'
+    alpha_dot: bool = False
+
+    def __post_init__(self) -> None:
+        if self.guard not in ('flight', 'blocks'):
+            raise ConfigError(f"guard must be 'flight' or 'blocks', got {self.guard!r}")
+        if not self.seeds or not self.aircraft:
+            raise ConfigError('the study needs at least one aircraft and one seed')
+
+    def group(self, name: str) -> Group:
+        """The group ``name`` with α̇̂ added to the longitudinal inputs when asked."""
+        g = GROUPS[name]
+        if self.alpha_dot and name == 'longitudinal':
+            return replace(g, inputs=g.inputs + (ALPHA_DOT,))
+        return g
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able form."""
+        return {'aircraft': list(self.aircraft), 'seeds': list(self.seeds),
+                'duration_s': self.duration, 'rate_hz': self.rate,
+                'training': self.training.to_dict(), 'guard': self.guard,
+                'alpha_dot': self.alpha_dot,
+                'flights': {n: vars(s) for n, s in FLIGHTS.items()}}
+
+
+def fly_flights(aircraft: str, folder: Path, config: StudyConfig, *,
+                progress: Optional[Progress] = None) -> dict[str, Path]:
+    """The bags of :data:`FLIGHTS` and the vehicle file in ``folder`` (flown when absent)."""
+    from aero_sysid.sim import jsbsim_flight, jsbsim_model  # jsbsim only when flying
+
+    jsbsim_model.check_aircraft(aircraft)
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = {}
+    for name, spec in FLIGHTS.items():
+        path = folder / name
+        if not path.exists():
+            start = time.perf_counter()
+            flight = jsbsim_flight.fly(aircraft, duration=config.duration, rate=config.rate,
+                                       noise=spec.noise, turbulence=spec.turbulence,
+                                       seed=spec.seed, derivatives=spec.derivatives)
+            jsbsim_flight.write_flight_bag(flight, path)
+            jsbsim_model.write_vehicle_yaml(flight.vehicle, folder / VEHICLE_FILE, aircraft)
+            if progress is not None:
+                progress(f'{aircraft}: flew {name} in {time.perf_counter() - start:.0f} s')
+        paths[name] = path
+    return paths
+
+
+def training_samples(path: Path, settings: OfflineSettings,
+                     group: Group) -> tuple[SampleSet, SampleSet]:
+    """The measured samples of a bag and the perfect-label set (truth inputs and coefficients).
+
+    Raises:
+        BagError: the bag lacks a truth row at a sample stamp.
+    """
+    sampler = replace(settings.sampler, inputs=group.inputs, coefficients=group.coefficients)
+    samples = sample_bag(path, settings.vehicle, sampler, geometry=settings.geometry)
+    truth = read_truth(path, ('truth/inputs', 'truth/coefficients'))
+    columns = []
+    for topic, names in (('truth/inputs', group.inputs),
+                         ('truth/coefficients', group.coefficients)):
+        index = truth[topic].index_at(samples.stamps)
+        if np.any(index < 0):
+            raise BagError(f'{path}: {topic} has no message at {np.sum(index < 0)} sample stamps')
+        columns.append(np.stack([truth[topic].get(n)[index] for n in names], axis=1))
+    return samples, replace(samples, inputs=columns[0], coefficients=columns[1])
+
+
+def check_flight(path: Path, settings: OfflineSettings, group: Group) -> Flight:
+    """The scoring flight with its reference derivatives (see the module docstring)."""
+    sampler = replace(settings.sampler, inputs=group.inputs, coefficients=group.coefficients)
+    quasi_steady = ALPHA_DOT not in group.inputs and all(n in QUASI_STEADY_INPUTS
+                                                         for _, n in group.pairs)
+    flight = load_flight(path, settings.vehicle, sampler,
+                         pairs=group.pairs if quasi_steady else ())
+    if quasi_steady:
+        return flight
+    derivatives = read_truth(path, ('truth/derivatives',))['truth/derivatives']
+    index = derivatives.index_at(flight.samples.stamps)
+    recorded = {key(c, n): derivatives.get(c, n)[index] for c, n in group.pairs}
+    return replace(flight, pairs=group.pairs, reference=recorded, recorded=recorded)
+
+
+@dataclass(frozen=True)
+class Score:
+    """One figure (coefficient NRMS or derivative error) of one aircraft and seed."""
+
+    aircraft: str
+    group: str
+    figure: str            # 'nrms_CL', ... or a derivative key 'Cm_q_hat', ...
+    seed: int
+    values: dict[str, float]            # method → figure (relative error for derivatives)
+    absolute: dict[str, float] = field(default_factory=dict)   # derivatives: median |error|
+    standard_error: float = math.nan    # of network − OLS
+
+    @property
+    def loses(self) -> bool:
+        """The network is worse than OLS by more than the standard error (see seed_spread)."""
+        net, ols = self.values['network'], self.values['ols']
+        return net > ols + self.standard_error + SAME_MODEL * abs(ols)
+
+
+def _median_absolute(evaluation: Evaluation, method: str, name: str) -> float:
+    """Median |error| of derivative ``name`` of ``method`` over the samples with α < 10°."""
+    mask = evaluation.flight.alpha < LINEAR_ALPHA
+    if not mask.any():
+        return math.nan
+    truth = evaluation.flight.reference[name][mask]
+    return float(np.median(np.abs(evaluation.derivatives[method][name][mask] - truth)))
+
+
+def figures(aircraft: str, group: str, seed: int, main: Evaluation,
+            perfect: Evaluation) -> list[Score]:
+    """Every figure of one fit: NRMS per coefficient, linear-region error per derivative."""
+    out = []
+    for c in main.flight.samples.coefficient_names:
+        out.append(Score(aircraft, group, f'nrms_{c}', seed,
+                           {'network': main.scores['network'].nrms[c],
+                            'ols': main.scores['ols'].nrms[c],
+                            'perfect': perfect.scores['network'].nrms[c]},
+                           standard_error=nrms_difference_standard_error(main, c)))
+    for k in main.flight.reference:
+        out.append(Score(aircraft, group, k, seed,
+                           {'network': main.scores['network'].linear[k],
+                            'ols': main.scores['ols'].linear[k],
+                            'perfect': perfect.scores['network'].linear[k]},
+                           {'network': _median_absolute(main, 'network', k),
+                            'ols': _median_absolute(main, 'ols', k),
+                            'perfect': _median_absolute(perfect, 'network', k)},
+                           linear_difference_standard_error(main, k)))
+    return out
+
+
+def run_aircraft(aircraft: str, folder: Path, config: StudyConfig, *,
+                 progress: Optional[Progress] = None) -> tuple[list[Score], dict[str, Any]]:
+    """Fly (or reuse) the flights of ``aircraft`` in ``folder``; fit and score every group/seed.
+
+    Returns the figures and timings (s per fit, samples per fit).
+    """
+    paths = fly_flights(aircraft, folder, config, progress=progress)
+    settings = offline_settings(folder / VEHICLE_FILE)
+    out: list[Score] = []
+    timing: dict[str, Any] = {}
+    for name in GROUPS:
+        group = config.group(name)
+        samples, perfect = training_samples(paths['train'], settings, group)
+        validation = (training_samples(paths['validation'], settings, group)[0]
+                      if config.guard == 'flight' else None)
+        check = check_flight(paths['calm'], settings, group)
+        ols = OlsModel.fit(samples)
+        for seed in config.seeds:
+            training = replace(config.training, seed=seed)
+            start = time.perf_counter()
+            network, report = fit_model(samples, training, validation=validation)
+            seconds = time.perf_counter() - start
+            best, _ = fit_model(perfect, training)
+            main = evaluate(Fit(network, ols, report, len(samples)), check)
+            ideal = evaluate(Fit(best, ols, report, len(perfect)), check)
+            out += figures(aircraft, name, seed, main, ideal)
+            timing.setdefault(name, []).append(
+                {'seed': seed, 'fit_s': seconds, 'samples': len(samples),
+                 'epochs': report.epochs, 'ols_kept': list(report.fallback_outputs)})
+            if progress is not None:
+                kept = ', '.join(report.fallback_outputs) or 'none'
+                progress(f'{aircraft} {name} seed {seed}: fit {seconds:.1f} s, '
+                         f'{report.epochs} epochs, OLS kept for {kept}')
+    return out, timing
+
+
+def run_study(folder: Path, config: StudyConfig = StudyConfig(), *,
+              progress: Optional[Progress] = None) -> dict[str, Any]:
+    """The whole study; flights are kept in ``folder/<aircraft>/`` and reused when present."""
+    scores: list[Score] = []
+    timing = {}
+    for aircraft in config.aircraft:
+        rows, timing[aircraft] = run_aircraft(aircraft, folder / aircraft, config,
+                                              progress=progress)
+        scores += rows
+    return {'config': config, 'figures': scores, 'timing': timing}
+
+
+def summary(rows: Sequence[Score]) -> list[dict[str, Any]]:
+    """Per aircraft and figure: median and range over seeds of each method, SE, seeds losing."""
+    groups: dict[tuple[str, str, str], list[Score]] = {}
+    for r in rows:
+        groups.setdefault((r.aircraft, r.group, r.figure), []).append(r)
+    out = []
+    for (aircraft, group, figure), rs in groups.items():
+        entry: dict[str, Any] = {'aircraft': aircraft, 'group': group, 'figure': figure}
+        for m in METHODS:
+            v = [r.values[m] for r in rs]
+            entry[m] = {'median': statistics.median(v), 'min': min(v), 'max': max(v)}
+            if rs[0].absolute:
+                entry[m]['median_absolute'] = statistics.median(r.absolute[m] for r in rs)
+        entry['standard_error'] = statistics.median(r.standard_error for r in rs)
+        entry['seeds_losing'] = sum(r.loses for r in rs)
+        entry['seeds'] = len(rs)
+        entry['network_over_ols'] = entry['network']['median'] / entry['ols']['median'] \
+            if entry['ols']['median'] > 0 else math.nan
+        out.append(entry)
+    return out
+
+
+def to_json(result: dict[str, Any]) -> dict[str, Any]:
+    """JSON-able form of :func:`run_study`'s result (NaN as None)."""
+    def clean(value: Any) -> Any:
+        if isinstance(value, float):
+            return value if math.isfinite(value) else None
+        if isinstance(value, dict):
+            return {k: clean(v) for k, v in value.items()}
+        if isinstance(value, list):
+            return [clean(v) for v in value]
+        return value
+    return clean({'config': result['config'].to_dict(), 'summary': summary(result['figures']),
+                  'per_seed': [vars(f) for f in result['figures']],
+                  'timing': result['timing']})
+
+
+def format_table(rows: Sequence[Score]) -> str:
+    """Markdown: per aircraft and figure, OLS, the network over seeds, the perfect-label limit.
+
+    Coefficients: NRMS on the calm flight; derivatives: median relative error for α < 10°.
+    """
+    lines = ['| aircraft | figure | OLS | network median | network min–max | perfect-label '
+             'limit | network / OLS | median SE | seeds losing > SE |',
+             '|---|---|---|---|---|---|---|---|---|']
+    for e in summary(rows):
+        n = e['network']
+        lines.append(f'| {e["aircraft"]} | {e["figure"]} | {e["ols"]["median"]:.4f} | '
+                     f'{n["median"]:.4f} | {n["min"]:.4f}–{n["max"]:.4f} | '
+                     f'{e["perfect"]["median"]:.4f} | {e["network_over_ols"]:.2f} | '
+                     f'{e["standard_error"]:.4f} | {e["seeds_losing"]}/{e["seeds"]} |')
+    return '\n'.join(lines)
+
+
+def figure(rows: Sequence[Score], path: 'str | Path') -> None:
+    """Network / OLS and perfect-label / OLS (median over seeds) per figure and aircraft (PNG)."""
+    entries = summary(rows)
+    names = list(dict.fromkeys(e['figure'] for e in entries))
+    aircraft = list(dict.fromkeys(e['aircraft'] for e in entries))
+    fig = Figure(figsize=(max(8.0, 0.6 * len(names)), 7.0))
+    axes = fig.subplots(2, 1, sharex=True)
+    width = 0.8 / max(len(aircraft), 1)
+    for ax, method in zip(axes, ('network', 'perfect')):
+        for i, a in enumerate(aircraft):
+            ratio = {e['figure']: e[method]['median'] / e['ols']['median']
+                     for e in entries if e['aircraft'] == a and e['ols']['median'] > 0}
+            ax.bar(np.arange(len(names)) + (i - (len(aircraft) - 1) / 2) * width,
+                   [ratio.get(n, math.nan) for n in names], width, label=a)
+        ax.axhline(1.0, color='k', lw=0.8)
+        ax.set_yscale('log')
+        ax.set_ylabel(f'{"network" if method == "network" else "perfect-label limit"} / OLS')
+    axes[0].legend(ncol=len(aircraft), fontsize='small')
+    axes[0].set_title('JSBSim calm flight: error relative to OLS (median over seeds; < 1 is '
+                      'better)')
+    axes[1].set_xticks(np.arange(len(names)), names, rotation=60, ha='right')
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format='png')
+    atomic_write_bytes(path, buf.getvalue())

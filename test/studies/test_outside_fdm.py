@@ -1,0 +1,86 @@
+"""The outside-FDM study (JSBSim development aircraft): network against OLS against the truth.
+
+The fast test flies short pa28 flights (40 s at 50 Hz: the trim, the elevator doublet and
+3-2-1-1, the aileron manoeuvres) and scores the longitudinal group, with α̇̂ among the inputs,
+on the calm flight; the full study (every development aircraft, three seeds) is marked slow.
+Without α̇̂ the perfect-label property does not hold in turbulence (measured on pa28, 40 s:
+perfect-label Cm NRMS above the network's): the gusts make α̇ independent of the other inputs,
+so the exact Cm labels carry a Cm_α̇ α̇ term no α̇-free model can fit, and the network fitted to
+them spends its capacity on it.
+"""
+
+from dataclasses import replace
+
+import pytest
+
+pytest.importorskip('jsbsim', reason='jsbsim (requirements.txt) is not installed')
+
+from aero_sysid import cli  # noqa: E402
+from aero_sysid.commands.samples import offline_settings  # noqa: E402
+from aero_sysid.errors import ConfigError  # noqa: E402
+from aero_sysid.identification.baselines import OlsModel  # noqa: E402
+from aero_sysid.identification.training import fit_model  # noqa: E402
+from aero_sysid.studies import outside_fdm as of  # noqa: E402
+from aero_sysid.studies.rpv_study import evaluate, Fit  # noqa: E402
+from aero_sysid.studies.seed_spread import nrms_difference_standard_error  # noqa: E402
+
+SHORT = of.StudyConfig(aircraft=('pa28',), seeds=(0,), duration=40.0, alpha_dot=True,
+                       training=replace(of.TRAINING, ensemble=1))
+
+
+@pytest.fixture(scope='module')
+def pa28(tmp_path_factory):
+    folder = tmp_path_factory.mktemp('pa28')
+    paths = of.fly_flights('pa28', folder, SHORT)
+    settings = offline_settings(folder / of.VEHICLE_FILE)
+    group = SHORT.group('longitudinal')
+    samples, perfect = of.training_samples(paths['train'], settings, group)
+    validation, _ = of.training_samples(paths['validation'], settings, group)
+    check = of.check_flight(paths['calm'], settings, group)
+    ols = OlsModel.fit(samples)
+    network, report = fit_model(samples, SHORT.training, validation=validation)
+    ideal, ideal_report = fit_model(perfect, SHORT.training)
+    return (evaluate(Fit(network, ols, report, len(samples)), check),
+            evaluate(Fit(ideal, ols, ideal_report, len(perfect)), check))
+
+
+@pytest.mark.parametrize('coefficient', ['CL', 'Cm'])
+def test_network_is_not_worse_than_ols_on_the_calm_flight(pa28, coefficient):
+    main, _ = pa28
+    net, ols = (main.scores[m].nrms[coefficient] for m in ('network', 'ols'))
+    se = nrms_difference_standard_error(main, coefficient)
+    # Two standard errors of the network − OLS NRMS difference on this flight (the amount it
+    # would move on another flight of the same card), plus 1e-9 relative: where the guard kept
+    # OLS the two are the same linear model computed in torch and numpy.
+    assert net <= ols + 2.0 * se + 1e-9 * ols
+
+
+@pytest.mark.parametrize('coefficient', ['CL', 'Cm'])
+def test_perfect_labels_are_at_least_as_good_as_measured_ones(pa28, coefficient):
+    main, ideal = pa28
+    net = main.scores['network'].nrms[coefficient]
+    perfect = ideal.scores['network'].nrms[coefficient]
+    se = nrms_difference_standard_error(main, coefficient)
+    # Exact labels at the true inputs hold no sensor noise and no differentiation error, so
+    # the same network fitted to them is no worse, up to the seed-to-seed and flight-to-flight
+    # movement of a figure, bounded by two standard errors of the network − OLS difference.
+    assert perfect <= net + 2.0 * se
+
+
+def test_study_config_and_command_refuse_bad_input(tmp_path, capsys):
+    with pytest.raises(ConfigError, match='guard'):
+        of.StudyConfig(guard='both')
+    assert cli.main(['outside-fdm', '--out', str(tmp_path), '--aircraft', 'c172p']) == 2
+    assert 'held back' in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_full_study_network_never_loses_to_ols(tmp_path):
+    result = of.run_study(tmp_path, of.StudyConfig())
+    # Per figure the network may lose to OLS on one of the three seeds by more than that
+    # figure's standard error (a one-standard-error band is crossed by chance about one time
+    # in six); on the median over seeds it may not.
+    for entry in of.summary(result['figures']):
+        assert entry['seeds_losing'] <= 1, entry
+        assert (entry['network']['median']
+                <= entry['ols']['median'] + entry['standard_error'] + 1e-9), entry
