@@ -16,7 +16,7 @@ from aero_sysid.errors import AeroSysidError
 COMMANDS = {
     'demo': ('demo', 'the main job on the shipped bags: identify, estimate, figures, summary'),
     'simulate': ('simulate', 'fly the simulator and write a rosbag2 with the truth topics'),
-    'make-bags': ('make_bags', 'regenerate every shipped bag in bags/ bit for bit'),
+    'make-bags': ('make_bags', 'regenerate the shipped bags (--compare: decoded content)'),
     'fit': ('fit', 'sample bags and train a network; write the model checkpoint'),
     'samples': ('samples', 'write the measured samples of a bag (inputs, coefficients, flags) '
                 'as CSV'),
@@ -25,6 +25,8 @@ COMMANDS = {
     'replay': ('replay', 'run the estimator over a bag exactly as the node would; write a bag'),
     'lift-curve': ('lift_curve', "the paper's lift-curve example (section 4.1), with figures"),
     'rpv-study': ('rpv_study', "the paper's RPV study (section 4.2): network vs OLS vs truth"),
+    'lateral-study': ('lateral_study', 'the lateral-directional (6-DOF) study: network vs OLS '
+                      'vs truth on CY, Cl, Cn'),
     'noise-sweep': ('noise_sweep', 'network vs OLS accuracy over noise levels 0x, 1x, 2x, 4x'),
     'outside-fdm': ('outside_fdm', 'network vs OLS vs truth on JSBSim development aircraft'),
     'play': ('play', 'publish a bag on its topics with its original timing (like ros2 bag play)'),

@@ -102,3 +102,29 @@ class GraphProbe:
         """Destroy the node and shut the context down."""
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
+
+
+def rss_mb(pid: int) -> float:
+    """Resident memory of process ``pid``, MiB."""
+    for line in Path(f'/proc/{pid}/status').read_text().splitlines():
+        if line.startswith('VmRSS:'):
+            return int(line.split()[1]) / 1024
+    raise AssertionError('no VmRSS')
+
+
+def start_estimator(folder: Path, vehicle_parameters: dict, model: Path,
+                    *extra: str) -> tuple[subprocess.Popen, str]:
+    """The estimator executable on a vehicle-only parameter file and a model file.
+
+    Returns the process and its unique node name; ``extra`` are more ``--ros-args`` words.
+    """
+    import yaml
+
+    params = folder / 'vehicle.yaml'
+    params.write_text(yaml.safe_dump({'/**': {'ros__parameters': {
+        'vehicle': vehicle_parameters}}}))
+    name = unique('estimator')
+    proc = start([BIN / 'estimator', '--ros-args', '--params-file', params,
+                  '-p', f'model:={model}', '-p', 'use_model_topic:=false', *extra,
+                  '-r', f'__node:={name}'])
+    return proc, name

@@ -26,8 +26,8 @@ from typing import Any, Iterator
 import numpy as np
 
 from aero_sysid.atomic_file import atomic_write_text
-from aero_sysid.commands import lift_curve as lift_curve_command
 from aero_sysid.commands import replay as replay_command
+from aero_sysid.commands.lift_curve import write_lift_curve
 from aero_sysid.commands.rpv_study import run_study
 from aero_sysid.control.pitch_control import PitchControlConfig, PitchController
 from aero_sysid.errors import AeroSysidError, ConfigError
@@ -171,11 +171,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         out.mkdir(parents=True, exist_ok=True)
         with _stage(0, times):
-            lift_out = out / 'lift_curve'
-            lift_curve_command.run(argparse.Namespace(out=lift_out, seed=0, samples=50))
-            files += [lift_out / f for f in (lift_curve_command.FIGURE_CL,
-                                             lift_curve_command.FIGURE_SLOPE,
-                                             lift_curve_command.SUMMARY)]
+            files += write_lift_curve(out / 'lift_curve')
             lift = json.loads(files[-1].read_text())
         with _stage(1, times):
             results, written = run_study(bags, VARIANTS + ('stall',), vehicle, config,

@@ -62,12 +62,22 @@ def _figure(result: LiftCurveResult, curves: dict, exact_label: str, ylabel: str
 
 def run(args: argparse.Namespace) -> int:
     """Run the example; 0 on success."""
-    out: Path = args.out
+    write_lift_curve(args.out, seed=args.seed, samples=args.samples)
+    return 0
+
+
+def write_lift_curve(out: Path, *, seed: int = 0, samples: int = 50) -> list[Path]:
+    """Train, print the error table and write the figures and JSON to ``out``; their paths.
+
+    Raises:
+        ConfigError: ``out`` is a file, or fewer than 5 samples.
+        AeroSysidError: ``out`` cannot be written.
+    """
     if out.exists() and not out.is_dir():
         raise ConfigError(f'--out {out} exists and is not a folder')
-    if args.samples < 5:
-        raise ConfigError(f'--samples must be >= 5, got {args.samples}')
-    result = run_lift_curve(n_samples=args.samples, config=default_config(args.seed))
+    if samples < 5:
+        raise ConfigError(f'--samples must be >= 5, got {samples}')
+    result = run_lift_curve(n_samples=samples, config=default_config(seed))
     print(format_table(result))
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -81,5 +91,6 @@ def run(args: argparse.Namespace) -> int:
         atomic_write_text(out / SUMMARY, json.dumps(result_to_dict(result), indent=2) + '\n')
     except OSError as exc:
         raise AeroSysidError(f'cannot write to --out {out}: {exc}') from exc
-    print(f'wrote {out / FIGURE_CL}, {out / FIGURE_SLOPE}, {out / SUMMARY}')
-    return 0
+    written = [out / FIGURE_CL, out / FIGURE_SLOPE, out / SUMMARY]
+    print(f'wrote {", ".join(map(str, written))}')
+    return written

@@ -6,7 +6,6 @@ rclpy's EventsExecutor queued an event per message the node could not keep up wi
 resident set grew by about 1 MB/s for as long as the flood lasted.
 """
 
-from pathlib import Path
 import signal
 import subprocess
 import time
@@ -15,7 +14,6 @@ from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
 from sensor_msgs.msg import Imu, JointState
-import yaml
 
 from aero_sysid.identification.checkpoint import save_model
 from aero_sysid.messages.bagio import TYPESTORE
@@ -24,7 +22,7 @@ from aero_sysid.sampling.sampler import CoefficientSampler, SamplerConfig
 
 from flight_messages import AnalyticFlight
 from model_factories import fitted_model
-from ros_helpers import BIN, GraphProbe, interrupt, REPO, start, unique, wait_for
+from ros_helpers import GraphProbe, interrupt, REPO, rss_mb, start_estimator, wait_for
 
 pytestmark = pytest.mark.ros
 
@@ -39,27 +37,14 @@ FLOOD_S = 8.0
 GROWTH_MB = 3.0
 
 
-def _rss_mb(pid: int) -> float:
-    for line in Path(f'/proc/{pid}/status').read_text().splitlines():
-        if line.startswith('VmRSS:'):
-            return int(line.split()[1]) / 1024
-    raise AssertionError('no VmRSS')
-
-
 def test_an_estimator_flooded_at_10x_its_rates_keeps_its_memory_bounded(tmp_path):
     sampler = CoefficientSampler(VEHICLE, SamplerConfig(with_coefficients=False))
     x = np.stack([s.inputs for k in range(400) for kind in KINDS
                   for s in sampler.add(kind, FLIGHT.message(kind, NS + k * 10**7))])
     model = tmp_path / 'model.pt'
     save_model(fitted_model(sampler.input_names, ('CL', 'CD', 'Cm'), x), model)
-    params = tmp_path / 'vehicle.yaml'
-    params.write_text(yaml.safe_dump({'/**': {'ros__parameters': {
-        'vehicle': VEHICLE.to_parameters()}}}))
-    name = unique('estimator')
+    estimator, name = start_estimator(tmp_path, VEHICLE.to_parameters(), model)
     probe = GraphProbe()
-    estimator = start([BIN / 'estimator', '--ros-args', '--params-file', params,
-                       '-p', f'model:={model}', '-p', 'use_model_topic:=false',
-                       '-r', f'__node:={name}'])
     pubs = {k: probe.node.create_publisher(cls, k, 10) for k, cls in KINDS.items()}
     templates = {k: FLIGHT.message(k, NS) for k in KINDS}
     raw = {k: bytearray(TYPESTORE.serialize_cdr(m, m.__msgtype__)) for k, m in templates.items()}
@@ -78,9 +63,9 @@ def test_an_estimator_flooded_at_10x_its_rates_keeps_its_memory_bounded(tmp_path
                     pubs[kind].publish(bytes(data))
                 due += 1.0 / RATE_HZ
             if baseline is None and now - start_s > 2.0:
-                baseline = _rss_mb(estimator.pid)
+                baseline = rss_mb(estimator.pid)
             if flooded is None and now - start_s > FLOOD_S:
-                flooded = _rss_mb(estimator.pid)
+                flooded = rss_mb(estimator.pid)
                 estimator.send_signal(signal.SIGINT)   # Ctrl-C in mid-flood: quiet, exit 0
             time.sleep(0.0002)
     finally:

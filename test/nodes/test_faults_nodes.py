@@ -39,7 +39,7 @@ from aero_sysid.sampling.sampler import CoefficientSampler, SamplerConfig
 
 from flight_messages import AnalyticFlight, controls, odom
 from model_factories import fitted_model
-from ros_helpers import BIN, GraphProbe, interrupt, REPO, start, unique, wait_for
+from ros_helpers import BIN, GraphProbe, interrupt, REPO, rss_mb, start_estimator, unique, wait_for
 
 pytestmark = pytest.mark.ros
 
@@ -322,7 +322,10 @@ def test_the_trainer_drops_non_finite_samples_and_still_trains(context):
             pub.publish(encode(sample_array(s.stamp, s.inputs, coefficients,
                                             sampler.input_names, sampler.coefficient_names),
                                types))
-        assert driver.spin(20.0, lambda: bool(driver.received['model']))
+        # Until a model came out and every sample was taken (a loaded machine trains the
+        # first model before the trainer has taken them all).
+        assert driver.spin(20.0, lambda: bool(driver.received['model']) and (
+            trainer._health.counts['nan'] + len(trainer._trainer.buffer) >= len(samples)))
     finally:
         driver.close()
     n_bad = len(range(0, len(samples), 20))
@@ -388,26 +391,13 @@ def test_every_queue_is_keep_last_and_bounded(context, model_file):
             node.destroy_node()
 
 
-def _rss_mb(pid: int) -> float:
-    for line in Path(f'/proc/{pid}/status').read_text().splitlines():
-        if line.startswith('VmRSS:'):
-            return int(line.split()[1]) / 1024
-    raise AssertionError('no VmRSS')
-
-
 RSS_GROWTH_MB = 20.0        # measured: about 2 MB (buffers and DDS queues are bounded)
 
 
 def test_a_flooded_estimator_process_stays_within_its_memory_bound(model_file, tmp_path):
-    params = tmp_path / 'vehicle.yaml'
-    params.write_text(yaml.safe_dump({'/**': {'ros__parameters': {
-        'vehicle': VEHICLE.to_parameters()}}}))
-    name = unique('estimator')
+    estimator, name = start_estimator(tmp_path, VEHICLE.to_parameters(), model_file,
+                                      '-p', 'sampler.max_wait:=1000.0')   # buffers fill up
     probe = GraphProbe()
-    estimator = start([BIN / 'estimator', '--ros-args', '--params-file', params,
-                       '-p', f'model:={model_file}', '-p', 'use_model_topic:=false',
-                       '-p', 'sampler.max_wait:=1000.0',    # samples wait: buffers fill up
-                       '-r', f'__node:={name}'])
     received: list = []
     probe.node.create_subscription(DiagnosticStatus, 'estimate_status', received.append, 100)
     pubs = {'imu': probe.node.create_publisher(Imu, 'imu', 100),
@@ -431,11 +421,11 @@ def test_a_flooded_estimator_process_stays_within_its_memory_bound(model_file, t
         wait_for(lambda: all(p.get_subscription_count() for p in pubs.values()), 5)
         flood(0, 300, pause=0.002)                          # warm up: every path exercised
         time.sleep(1.0)
-        baseline = _rss_mb(estimator.pid)
+        baseline = rss_mb(estimator.pid)
         flood(300, 4000, pause=0.0005)                      # all topics, 10-20x the rate
         flood(4300, 6000, kinds=('imu',), pause=0.0002)     # odometry silent: samples wait
         time.sleep(1.0)
-        flooded = _rss_mb(estimator.pid)
+        flooded = rss_mb(estimator.pid)
         received.clear()
         flood(10_300, 200, pause=0.005)                     # still serving
         assert wait_for(lambda: executor.spin_once(timeout_sec=0.05) or len(received) >= 150, 5)
