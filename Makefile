@@ -34,8 +34,8 @@ bags: setup
 
 # The numerical tests as two other CPUs would run them (math libraries pick kernels per CPU):
 # conservative SSE kernels, then AVX2 ones (docs/testing.md).
-NUMERICAL_TESTS := test/identification/test_training_chunks.py test/sim/test_bags.py \
-	test/studies/test_noise_sweep.py test/studies/test_rpv_study.py
+NUMERICAL_TESTS := test/identification test/sampling test/estimation test/control test/studies \
+	test/sim test/messages test/test_parameter_files.py
 CPU_COMPATIBLE := MKL_CBWR=COMPATIBLE OPENBLAS_CORETYPE=Prescott ATEN_CPU_CAPABILITY=default
 CPU_AVX2 := MKL_ENABLE_INSTRUCTIONS=AVX2 OPENBLAS_CORETYPE=Haswell
 

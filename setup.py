@@ -34,6 +34,7 @@ setup(
             'trainer = aero_sysid.nodes.trainer_node:main',
             'estimator = aero_sysid.nodes.estimator_node:main',
             'controller = aero_sysid.nodes.controller_node:main',
+            'lateral_controller = aero_sysid.nodes.lateral_controller_node:main',
             'aero-sysid = aero_sysid.cli:main',
         ],
     },

@@ -28,8 +28,8 @@ from aero_sysid.atomic_file import read_regular_file
 from aero_sysid.errors import ConfigError
 from aero_sysid.sampling.differentiation import MODES
 from aero_sysid.sampling.sampler import SamplerConfig
-from aero_sysid.sampling.samples import ALL_COEFFICIENTS, CONTROL_INPUTS, KINEMATIC_INPUTS
-from aero_sysid.sampling.vehicle import Vehicle
+from aero_sysid.sampling.samples import ALL_COEFFICIENTS, AXES, CONTROL_INPUTS, KINEMATIC_INPUTS
+from aero_sysid.sampling.vehicle import SensorGeometry, Vehicle
 
 # A vehicle file is a few kB; 1 MiB leaves a hundred times that for comments and node sections.
 MAX_FILE_BYTES = 1 << 20
@@ -175,12 +175,23 @@ def vehicle_from(values: Mapping[str, Any]) -> Vehicle:
                                  if k.startswith(prefix)})
 
 
+
+def geometry_from(values: Mapping[str, Any]) -> SensorGeometry:
+    """Build the SensorGeometry from the ``vehicle.*`` sensor positions (default: at the CG)."""
+    names = {s.name for s in GEOMETRY_SPECS}
+    return SensorGeometry.from_mapping({k.removeprefix('vehicle.'): v for k, v in values.items()
+                                        if k in names})
+
 # Optional topics: 'auto' uses one from its first message on, 'require' waits for it, 'ignore'.
 _OPTIONAL_TOPIC = {'auto': None, 'require': True, 'ignore': False}
 def sampler_specs(defaults: SamplerConfig = SamplerConfig()) -> tuple[ParameterSpec, ...]:
     """The ``sampler.*`` specs with ``defaults`` as their default values."""
     d = defaults
     return (
+        ParameterSpec('sampler.axes', '',
+                      'axis set choosing sampler.inputs and sampler.coefficients (which it '
+                      "overrides): longitudinal, lateral or full; '' = use those two as set",
+                      choices=('',) + tuple(AXES), read_only=True),
         ParameterSpec('sampler.inputs', list(d.inputs),
                       'model input names, in order (controls by their JointState name)',
                       choices=KINEMATIC_INPUTS + CONTROL_INPUTS, read_only=True),
@@ -246,12 +257,51 @@ def sampler_config_from(values: Mapping[str, Any], *,
                         with_coefficients: bool = True) -> SamplerConfig:
     """Build the SamplerConfig from the ``sampler.*`` parameters (its validation names them)."""
     prefix = 'sampler.'
-    fields_ = {k[len(prefix):]: v for k, v in values.items() if k.startswith(prefix)}
+    fields_ = {k[len(prefix):]: v for k, v in resolve_axes(values).items()
+               if k.startswith(prefix)}
+    fields_.pop('axes', None)
     fields_['inputs'] = tuple(fields_['inputs'])
     fields_['coefficients'] = tuple(fields_['coefficients'])
     fields_['use_air_velocity'] = _OPTIONAL_TOPIC[fields_.pop('air_velocity')]
     fields_['use_thrust'] = _OPTIONAL_TOPIC[fields_.pop('thrust')]
     return SamplerConfig(**fields_, with_coefficients=with_coefficients)
+
+
+def resolve_axes(values: Mapping[str, Any]) -> dict[str, Any]:
+    """``values`` with ``sampler.inputs``/``coefficients`` set from a non-empty ``sampler.axes``.
+
+    Raises:
+        ConfigError: naming ``sampler.axes`` for an unknown axis set.
+    """
+    out = dict(values)
+    axes = out.get('sampler.axes', '')
+    if not axes:
+        return out
+    if axes not in AXES:
+        raise ConfigError(f'sampler.axes: must be one of {", ".join(AXES)}, got {axes!r}')
+    inputs, coefficients = AXES[axes]
+    out['sampler.inputs'], out['sampler.coefficients'] = list(inputs), list(coefficients)
+    return out
+
+
+def with_model_names(values: Mapping[str, Any], path: 'str | Path', node_name: str,
+                     inputs: Sequence[str], coefficients: Sequence[str]) -> dict[str, Any]:
+    """``values`` with the model's ``inputs``/``coefficients`` where the file states neither.
+
+    A file (``/**`` or ``node_name``'s section) that sets ``sampler.axes`` states both; one that
+    sets ``sampler.inputs`` or ``sampler.coefficients`` states that one.
+    """
+    specs = [ParameterSpec('sampler.axes', None, '', kind='string'),
+             ParameterSpec('sampler.inputs', None, '', kind='string_array'),
+             ParameterSpec('sampler.coefficients', None, '', kind='string_array')]
+    stated = set(node_values(path, node_name, specs))
+    out = dict(values)
+    if not out.get('sampler.axes'):
+        if 'sampler.inputs' not in stated:
+            out['sampler.inputs'] = list(inputs)
+        if 'sampler.coefficients' not in stated:
+            out['sampler.coefficients'] = list(coefficients)
+    return out
 
 
 # --- the parameter-file reader ------------------------------------------------------------------
@@ -401,7 +451,7 @@ def node_values(path: 'str | Path', node_name: str, specs: Sequence[ParameterSpe
             if reason:
                 raise ConfigError(f'{path}: {reason}')
             values[spec.name] = value
-    return values
+    return resolve_axes(values) if 'sampler.axes' in values else values
 
 
 def load_vehicle(path: 'str | Path', node_name: str = '') -> Vehicle:

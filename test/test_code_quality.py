@@ -113,3 +113,13 @@ def test_readme_two_commands_and_ci_runs_the_test_command():
     assert lines == ['make demo', 'make test']
     ci = (REPO / '.ci' / 'run').read_text()
     assert re.search(r'^make test$', ci, re.M)
+
+
+def test_no_command_is_driven_through_a_hand_built_namespace():
+    """Commands call the core (replay_bag, write_lift_curve, ...), never another's run(args)."""
+    offenders = [f'{path.relative_to(REPO)}:{node.lineno}'
+                 for path in sorted((REPO / 'aero_sysid').rglob('*.py'))
+                 for node in ast.walk(ast.parse(path.read_text(), str(path)))
+                 if isinstance(node, ast.Call) and ast.unparse(node.func) in (
+                     'argparse.Namespace', 'Namespace')]
+    assert offenders == []

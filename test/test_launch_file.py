@@ -70,12 +70,19 @@ def test_the_sros2_policy_is_well_formed_and_grants_every_node_its_topics(repo_r
     root = ET.parse(repo_root / 'docs' / 'sros2' / 'aero_sysid_policy.xml').getroot()
     assert root.tag == 'policy' and root.get('version') == '0.2.0'
     profiles = {p.get('node'): p for p in root.iter('profile')}
-    assert set(profiles) == {'sampler', 'trainer', 'estimator', 'controller'}
-    state = {'imu', 'odom', 'controls', 'air_velocity', 'thrust'}
-    for node in ('sampler', 'estimator', 'controller'):
+    assert set(profiles) == {'sampler', 'trainer', 'estimator', 'controller',
+                             'lateral_controller'}
+    from aero_sysid.nodes.state_input import STATE_TYPES
+
+    state = set(STATE_TYPES)   # under Enforce an unlisted subscription fails the node's start
+    for node in ('sampler', 'estimator', 'controller', 'lateral_controller'):
         allowed = {t.text for ts in profiles[node].iter('topics')
                    if ts.get('subscribe') == 'ALLOW' for t in ts}
         assert state <= allowed, node
-    published = {t.text for ts in profiles['trainer'].iter('topics')
-                 if ts.get('publish') == 'ALLOW' for t in ts}
-    assert 'model' in published
+    def published(node: str) -> set:
+        return {t.text for ts in profiles[node].iter('topics')
+                if ts.get('publish') == 'ALLOW' for t in ts}
+    assert 'model' in published('trainer')
+    from aero_sysid.estimation.replay import OUTPUT_TOPICS  # what the estimator publishes
+
+    assert set(OUTPUT_TOPICS) <= published('estimator')

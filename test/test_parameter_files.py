@@ -78,7 +78,7 @@ def test_precedence_is_the_wildcard_then_the_node_section_as_rclpy_applies_it(tm
 @pytest.mark.ros
 def test_the_shipped_file_never_masks_a_command_line_override(vehicle_file):
     # -p ranks with /**: it wins over every value the shipped file sets, on every node.
-    for node in ('sampler', 'trainer', 'estimator', 'controller'):
+    for node in ('sampler', 'trainer', 'estimator', 'controller', 'lateral_controller'):
         got = _rcl_overrides(vehicle_file, node, '-p', 'training.learning_rate:=0.5',
                              '-p', 'vehicle.mass:=30.0', '-p', 'checkpoint:=x.pt')
         assert got['training.learning_rate'] == 0.5 and got['vehicle.mass'] == 30.0

@@ -6,15 +6,13 @@ state topics of the same bag with nothing else done, which no replay can beat. B
 in the same run; medians over ``repeats``.
 """
 
-import argparse
-import contextlib
 from dataclasses import dataclass
-import io
 from pathlib import Path
 import shutil
 import statistics
 import time
 
+from aero_sysid.estimation.replay import replay_bag
 from aero_sysid.messages.bagio import bag_topics, open_bag, read_messages
 from aero_sysid.messages.records import KINDS
 
@@ -67,13 +65,8 @@ def read_only(bag: Path, topics: list[str]) -> int:
 
 
 def run_replay(bag: Path, vehicle_file: Path, model_file: Path, out: Path) -> int:
-    """Run the replay command's ``run`` on ``bag`` into ``out``; return the estimates written."""
-    from aero_sysid.commands import replay
-
-    args = argparse.Namespace(bag=bag, vehicle=vehicle_file, model=model_file, out=out,
-                              overwrite=True, storage='mcap')
-    with contextlib.redirect_stdout(io.StringIO()):
-        replay.run(args)
+    """Replay ``bag`` into ``out`` as ``aero-sysid replay`` does; return the estimates written."""
+    replay_bag(bag, vehicle_file, model_file, out, overwrite=True)
     with open_bag(out) as reader:
         return sum(c.msgcount for c in reader.connections if c.topic == 'derivatives')
 

@@ -11,7 +11,12 @@ Stages, each printing progress, with outputs under ``--out`` (default ``out/demo
    ``replay_validation_noisy/``, whose estimates are then checked against the truth;
 4. closed loop: an elevator doublet flown with the pitch controller scheduled on the network's
    derivatives, beside exact derivatives and the open loop (``pitch_doublet.png``);
-5. ``summary.json`` and ``summary.md``: every number and the list of files written.
+5. lateral study (6-DOF): network vs OLS vs truth on the shipped lateral flights (clean, noisy,
+   turbulent), figures and ``lateral_study.json`` in ``lateral_study/``;
+6. lateral closed loop: a rudder doublet flown with the yaw damper / roll-rate augmentation
+   scheduled on a network trained on lateral_noisy, beside truth derivatives and the open loop,
+   with the Dutch-roll damping designed and flown (``rudder_doublet.png``);
+7. ``summary.json`` and ``summary.md``: every number and the list of files written.
 
 ``--quick`` trains small networks (the study's QUICK settings) for a run of under a minute.
 """
@@ -26,11 +31,12 @@ from typing import Any, Iterator
 import numpy as np
 
 from aero_sysid.atomic_file import atomic_write_text
-from aero_sysid.commands import replay as replay_command
+from aero_sysid.commands.lateral_study import write_lateral_study
 from aero_sysid.commands.lift_curve import write_lift_curve
 from aero_sysid.commands.rpv_study import run_study
 from aero_sysid.control.pitch_control import PitchControlConfig, PitchController
 from aero_sysid.errors import AeroSysidError, ConfigError
+from aero_sysid.estimation.replay import replay_bag
 from aero_sysid.identification.checkpoint import save_model
 from aero_sysid.identification.model import AeroModel
 from aero_sysid.messages.bagio import read_messages
@@ -46,6 +52,9 @@ from aero_sysid.studies.closed_loop import (
     simulator_actuator,
     truth_derivatives,
 )
+from aero_sysid.studies.lateral_closed_loop import lateral_network, lateral_proof
+from aero_sysid.studies.lateral_study import format_table as lateral_table
+from aero_sysid.studies.lateral_study import LATERAL_DEFAULT, LATERAL_QUICK
 from aero_sysid.studies.rpv_study import (
     DEFAULT,
     Evaluation,
@@ -56,7 +65,8 @@ from aero_sysid.studies.rpv_study import (
 )
 from aero_sysid.studies.truth import read_truth
 
-STAGES = ('lift curve', 'RPV study', 'replay', 'closed loop')
+STAGES = ('lift curve', 'RPV study', 'replay', 'closed loop', 'lateral study',
+          'lateral closed loop')
 REPLAY_BAG = 'validation_noisy'
 # The closed-loop doublet: a 0.03 rad elevator doublet from trim, the free response after it,
 # and the controller's target short period (10 rad/s, damping 0.9, open loop 8.85 and 0.70).
@@ -122,7 +132,7 @@ def _closed_loop(model: AeroModel, vehicle: Vehicle, path: Path) -> dict[str, An
                              for label, (f, z) in modes.items()}}
 
 
-def _markdown(summary: dict[str, Any], table: str) -> str:
+def _markdown(summary: dict[str, Any], table: str, lateral: str) -> str:
     lines = ['# aero-sysid demo', '',
              f'Wall time {summary["wall_time_s"]:.1f} s'
              f'{" (--quick)" if summary["quick"] else ""}; stages: '
@@ -153,6 +163,16 @@ def _markdown(summary: dict[str, Any], table: str) -> str:
               '| flight | short period (rad/s) | damping |', '|---|---|---|']
     for label, mode in loop['short_period'].items():
         lines.append(f'| {label} | {mode["frequency_rad_s"]:.3f} | {mode["damping"]:.3f} |')
+    missed = summary['lateral_study']['targets_missed']
+    lines += ['', '## Lateral-directional study (6-DOF)', '', '```', lateral, '```', '']
+    lines += [f'- {name}: ' + ('every target met' if not m else 'missed: ' + '; '.join(m))
+              for name, m in missed.items()]
+    lines += ['', '## Lateral closed loop (rudder doublet)', '',
+              '| flight | Dutch roll (rad/s) | damping | designed |', '|---|---|---|---|']
+    for label, mode in summary['lateral_closed_loop'].items():
+        designed = mode['designed_damping']
+        lines.append(f'| {label} | {mode["frequency_rad_s"]:.3f} | {mode["damping"]:.3f} | '
+                     f'{"" if designed is None else f"{designed:.3f}"} |')
     lines += ['', '## Files', ''] + [f'- `{f}`' for f in summary['files']]
     return '\n'.join(lines) + '\n'
 
@@ -183,14 +203,23 @@ def run(args: argparse.Namespace) -> int:
             model_path.parent.mkdir(exist_ok=True)
             save_model(noisy.fit.network, model_path)
             replay_out = out / f'replay_{REPLAY_BAG}'
-            replay_command.run(argparse.Namespace(bag=bags / REPLAY_BAG, vehicle=params,
-                                                  model=model_path, out=replay_out,
-                                                  overwrite=True, storage='mcap'))
+            replay_bag(bags / REPLAY_BAG, params, model_path, replay_out, overwrite=True)
             files += [model_path, replay_out]
             replay = _replay_check(replay_out, noisy.validation)
         with _stage(3, times):
             files.append(out / 'pitch_doublet.png')
             closed_loop = _closed_loop(noisy.fit.network, vehicle, files[-1])
+        with _stage(4, times):
+            lateral, lateral_misses, written = write_lateral_study(
+                bags, vehicle, out / 'lateral_study', VARIANTS,
+                LATERAL_QUICK if args.quick else LATERAL_DEFAULT)
+            files += written
+        with _stage(5, times):
+            files.append(out / 'rudder_doublet.png')
+            network = lateral_network(bags / 'lateral_noisy', vehicle)
+            lateral_loop = {label: {'frequency_rad_s': f.frequency, 'damping': f.damping,
+                                    'designed_damping': f.designed}
+                            for label, f in lateral_proof(vehicle, network, files[-1]).items()}
         files += [out / 'summary.json', out / 'summary.md']
         summary = {
             'quick': bool(args.quick), 'bags': str(bags), 'vehicle': str(params),
@@ -199,9 +228,13 @@ def run(args: argparse.Namespace) -> int:
             'rpv_study': {r.name: r.to_dict() for r in results},
             'stall_ratios_ols_over_network': stall_ratios(results[-1]),
             'replay': replay, 'closed_loop': closed_loop,
+            'lateral_study': {'results': {r.name: r.to_dict() for r in lateral},
+                              'targets_missed': lateral_misses},
+            'lateral_closed_loop': lateral_loop,
             'files': [str(f.relative_to(out)) for f in files]}
         atomic_write_text(files[-2], json.dumps(summary, indent=2) + '\n')
-        atomic_write_text(files[-1], _markdown(summary, format_table(results)))
+        atomic_write_text(files[-1], _markdown(summary, format_table(results),
+                                               lateral_table(lateral)))
     except OSError as exc:
         raise AeroSysidError(f'cannot write to {out}: {exc}') from exc
     print(f'demo: done in {time.perf_counter() - start:.1f} s; {len(files)} outputs in '

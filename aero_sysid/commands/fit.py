@@ -3,8 +3,10 @@
 The parameter file is read as the nodes read it: the vehicle block, the ``sampler`` node's
 section for the sampler settings with the offline defaults for what it leaves unset (centred
 differentiator, window and largest gap from the measured rates: :mod:`~.samples`), and
-the ``trainer`` node's ``training.*`` settings, which the options below override. The model is
-written atomically; an existing ``OUT`` is kept unless ``--overwrite``.
+the ``trainer`` node's ``training.*`` settings, which the options below override. ``--axes``
+(like the ``sampler.axes`` parameter, which it overrides) picks the model's inputs and
+coefficients from :data:`~aero_sysid.sampling.samples.AXES`: longitudinal, lateral or full.
+The model is written atomically; an existing ``OUT`` is kept unless ``--overwrite``.
 """
 
 import argparse
@@ -18,12 +20,14 @@ from aero_sysid.commands.samples import (
     offline_settings,
     propulsion_note,
 )
+from aero_sysid.estimation.estimator import derivative_verdicts
 from aero_sysid.identification.checkpoint import check_model_output, save_model
 from aero_sysid.identification.training import fit_model, TrainingConfig
 from aero_sysid.identification.training_parameters import training_config_from, TRAINING_SPECS
+from aero_sysid.identification.uncertainty import with_uncertainty
 from aero_sysid.messages.topics import add_topic_arguments, topic_names
 from aero_sysid.parameters import node_values
-from aero_sysid.sampling.samples import SampleSet
+from aero_sysid.sampling.samples import AXES, SampleSet
 
 # Option → TrainingConfig field.
 _OVERRIDES = {'hidden': 'hidden', 'ensemble': 'ensemble', 'epochs': 'max_epochs',
@@ -37,6 +41,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='ROS 2 parameter file (vehicle block, sampler/trainer sections)')
     parser.add_argument('--model', type=Path, required=True, help='output checkpoint file')
     parser.add_argument('--overwrite', action='store_true', help='replace an existing model')
+    parser.add_argument('--axes', choices=tuple(AXES),
+                        help='axis set of inputs and coefficients (default: the sampler '
+                        'section, i.e. sampler.axes or sampler.inputs/coefficients)')
     add_topic_arguments(parser)
     add_window_arguments(parser)
     group = parser.add_argument_group('training options (override the parameter file)')
@@ -60,6 +67,10 @@ def run(args: argparse.Namespace) -> int:
     """Train on the bags and write the model; returns 0."""
     check_model_output(args.model, args.overwrite)
     settings = offline_settings(args.vehicle)
+    if args.axes:
+        inputs, coefficients = AXES[args.axes]
+        settings = replace(settings, sampler=replace(settings.sampler, inputs=inputs,
+                                                     coefficients=coefficients))
     vehicle = settings.vehicle
     print(f'aero-sysid fit: sampler settings: {settings.describe()}')
     config = training_config(args)
@@ -71,6 +82,10 @@ def run(args: argparse.Namespace) -> int:
           f'{"x".join(map(str, config.hidden))} x{config.ensemble} on '
           f'{", ".join(samples.coefficient_names)} over {", ".join(samples.input_names)}')
     model, report = fit_model(samples, config)
+    try:   # the noise model behind every estimate's σ (see identification/uncertainty.py)
+        model = with_uncertainty(model, samples)
+    except ValueError as exc:
+        print(f'aero-sysid fit: no uncertainty model ({exc}); estimates will carry σ = NaN')
     # Recorded for replay and the estimator, which warn when their vehicle differs; save_model
     # refuses (writes nothing) a model that would not load.
     save_model(model.with_metadata(vehicle=vehicle.to_parameters()), args.model)
@@ -79,4 +94,7 @@ def run(args: argparse.Namespace) -> int:
         if report.fallback_outputs else ''
     print(f'aero-sysid fit: {report.epochs} epochs in {report.wall_time_s:.1f} s, validation '
           f'RMSE {rmse}{fallback}; wrote {args.model}')
+    print('aero-sysid fit: derivatives at the median condition, ±2σ:')
+    for line in derivative_verdicts(model, samples.select(model.input_names).inputs):
+        print(f'  {line}')
     return 0

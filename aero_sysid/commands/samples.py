@@ -24,6 +24,7 @@ from aero_sysid.atomic_file import atomic_write_text
 from aero_sysid.errors import ConfigError
 from aero_sysid.messages.topics import add_topic_arguments, topic_names, TopicNames
 from aero_sysid.parameters import (
+    geometry_from,
     GEOMETRY_SPECS,
     node_values,
     sampler_config_from,
@@ -64,12 +65,10 @@ def offline_settings(path: Path) -> OfflineSettings:
     given = node_values(path, NODE_NAME, [replace(s, default=None)
                                           for s in TRAINING_SAMPLER_SPECS])
     explicit = {k.removeprefix('sampler.') for k in given}
-    geometry = {k.removeprefix('vehicle.'): v
-                for k, v in node_values(path, NODE_NAME, GEOMETRY_SPECS).items()}
     try:
         return OfflineSettings(vehicle_from(values),
                                offline_config(sampler_config_from(values), explicit),
-                               SensorGeometry.from_mapping(geometry))
+                               geometry_from(node_values(path, NODE_NAME, GEOMETRY_SPECS)))
     except ConfigError as exc:
         raise ConfigError(f'{path}: {exc}') from None
 

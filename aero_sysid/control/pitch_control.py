@@ -40,13 +40,15 @@ within a few times of the servo bandwidth: on the simulated RPV (30 rad/s servos
 two-state design for 10 rad/s and 0.9 flies at 19 rad/s and 0.61.
 
 :class:`PitchController` schedules these gains on every command, rate-limits and bounds them,
-and falls back to fixed conservative gains when derivatives are missing, flagged invalid, stale
-or give no feasible design, blending back smoothly once they recover.
+and falls back to fixed conservative gains when derivatives are missing, flagged invalid, stale,
+too uncertain (a required derivative whose standard deviation, from ``derivatives_std``, exceeds
+``max_relative_std`` times its magnitude) or give no feasible design, blending back smoothly
+once they recover.
 """
 
 from dataclasses import dataclass
 import math
-from typing import Optional
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -298,7 +300,9 @@ class PitchControlConfig:
     derivatives count as stale; ``fallback``: the fixed gains used without good derivatives;
     ``blend_time``: s to blend from the fallback to the scheduled gains once derivatives are
     good again; ``alpha_washout``: s, time constant of α_ref; ``max_increment``: rad, bound of
-    the elevator increment. Field names match the controller node's parameters.
+    the elevator increment; ``max_relative_std``: a required derivative whose σ exceeds this
+    times its magnitude is not used (fallback); σ unknown (NaN, or none given) never counts.
+    Field names match the controller node's parameters.
     """
 
     target_frequency: float = 10.0
@@ -311,10 +315,12 @@ class PitchControlConfig:
     blend_time: float = 1.0
     alpha_washout: float = 5.0
     max_increment: float = math.radians(10.0)
+    max_relative_std: float = 0.5
 
     def __post_init__(self) -> None:
         positive = {'target_frequency': self.target_frequency,
                     'target_damping': self.target_damping,
+                    'max_relative_std': self.max_relative_std,
                     'gain_rate_limit.k_alpha': self.gain_rate_limit.k_alpha,
                     'gain_rate_limit.k_q': self.gain_rate_limit.k_q,
                     'stale_timeout': self.stale_timeout, 'alpha_washout': self.alpha_washout,
@@ -361,6 +367,7 @@ class _Derivatives:
     stamp: float
     valid: bool
     reason: str
+    std: Optional[LabelledArray] = None
 
 
 class PitchController:
@@ -393,12 +400,14 @@ class PitchController:
         self.config = config
 
     def update_derivatives(self, derivatives: Optional[LabelledArray], stamp: float,
-                           valid: bool = True, reason: str = '') -> None:
+                           valid: bool = True, reason: str = '',
+                           std: Optional[LabelledArray] = None) -> None:
         """Take the latest derivative estimate.
 
         ``derivatives``: rows coefficients, columns inputs (a decoded ``derivatives`` message;
         None when none could be read); ``stamp``: s, the state sample they belong to;
-        ``valid``: the producer's flag, with its ``reason`` when False.
+        ``valid``: the producer's flag, with its ``reason`` when False; ``std``: their standard
+        deviations (a decoded ``derivatives_std``, same labels), None when not known.
         """
         if derivatives is None:
             valid, reason = False, reason or 'no readable derivatives'
@@ -407,7 +416,7 @@ class PitchController:
         elif not np.all(np.isfinite(derivatives.values)):
             valid, reason = False, 'non-finite derivatives'
         self._derivatives = _Derivatives(derivatives, float(stamp), bool(valid),
-                                         reason if not valid else '')
+                                         reason if not valid else '', std)
 
     def command(self, t: float, alpha: float, q: float, airspeed: float, density: float) -> float:
         """Elevator increment (rad, + trailing edge down) at time ``t`` (s).
@@ -456,6 +465,9 @@ class PitchController:
             return None, False, f'derivatives stale: {age:.3f} s old'
         if age < -cfg.stale_timeout:
             return None, False, f'derivatives stamped {-age:.3f} s after the command'
+        uncertain = uncertain_derivatives(d.array, d.std, cfg.max_relative_std)
+        if uncertain:
+            return None, False, f'derivatives uncertain: {uncertain}'
         try:
             model = ShortPeriodModel.from_derivatives(d.array, airspeed=airspeed,
                                                       density=density, vehicle=self.vehicle)
@@ -475,3 +487,17 @@ class PitchController:
         limited = np.clip(raw, -limit, limit)
         return Gains.of(limited), bool(np.any(limited != raw)), ''
 
+
+def uncertain_derivatives(derivatives: LabelledArray, std: Optional[LabelledArray], ratio: float,
+                          required: Sequence[tuple[str, str]] = REQUIRED) -> str:
+    """The ``required`` derivatives whose σ exceeds ``ratio`` × |value|, as text ('' if none)."""
+    if std is None or std.cols is None:
+        return ''
+    out = []
+    for row, col in required:
+        if row in std.rows and col in std.cols and row in derivatives.rows \
+                and derivatives.cols is not None and col in derivatives.cols:
+            value, sigma = derivatives.get(row, col), std.get(row, col)
+            if sigma > ratio * abs(value):     # False for an unknown (NaN) σ
+                out.append(f'{row}/{col} σ {sigma:.3g} > {ratio:g} × |{value:.3g}|')
+    return '; '.join(out)

@@ -93,6 +93,12 @@ def load_model(path: PathLike, *, input_names: Optional[Sequence[str]] = None,
     return _decode(_read_file(path), str(path), input_names, output_names)
 
 
+def model_names(path: PathLike) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The (input, output) names the checkpoint's model carries (:func:`load_model` errors)."""
+    model = load_model(path)
+    return model.input_names, model.output_names
+
+
 def is_checkpoint(path: PathLike) -> bool:
     """Whether ``path`` is a file this package wrote (an ``aero_sysid.model`` checkpoint)."""
     try:

@@ -21,7 +21,7 @@ members. One call then costs about as much as one member: at this size the numpy
 not the arithmetic, sets the single-sample time.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable, Optional, Sequence
 
 import numpy as np
@@ -121,6 +121,22 @@ def merge_members(members: Sequence[DenseLayers]) -> DenseLayers:
         linear=np.mean([m.linear for m in members], axis=0),
         activation=members[0].activation)
 
+
+def stack_members(members: Sequence[DenseLayers]) -> DenseLayers:
+    """Merge K single networks into one that outputs every member: (K·n_out,), member-major.
+
+    As :func:`merge_members`, but the output layer is block-diagonal (member m's outputs are rows
+    m·n_out … (m+1)·n_out − 1) and the output biases and linear paths are stacked, not averaged.
+    """
+    merged = merge_members(members)
+    k, n_out = len(members), members[0].n_outputs
+    h_last = members[0].output_weight.shape[1]
+    output = np.zeros((k * n_out, k * h_last))
+    for m, layers in enumerate(members):
+        output[m * n_out:(m + 1) * n_out, m * h_last:(m + 1) * h_last] = layers.output_weight
+    return replace(merged, output_weight=output,
+                   output_bias=np.concatenate([m.output_bias for m in members]),
+                   linear=np.concatenate([m.linear for m in members]))
 
 # OpenBLAS (numpy's BLAS) splits one matrix product over threads once m·n·k exceeds 4·65536;
 # on this project's busy 2-core machines a split product of this size runs several times

@@ -180,10 +180,10 @@ class AeroModel:
             arrays[key] = a
         self.config = config
         self._state = arrays
-        self._network = ForwardModeNetwork(merge_members(self._member_layers()))
+        self._network = ForwardModeNetwork(merge_members(self.member_layers()))
         self._n_in = len(config.input_names)
 
-    def _member_layers(self) -> list[DenseLayers]:
+    def member_layers(self) -> list[DenseLayers]:
         """Each member's layers in physical units (scalers folded in)."""
         cfg, s = self.config, self._state
         n_layers = len(cfg.hidden) + 1

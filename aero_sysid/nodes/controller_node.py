@@ -3,8 +3,10 @@
 Inputs: ``derivatives`` (std_msgs/Float64MultiArray, rows coefficients, columns inputs) and, unless
 ``use_estimate_status`` is false, the estimator's ``estimate_status``
 (diagnostic_msgs/DiagnosticStatus: ``values`` ``stamp`` and ``valid``), which stamps and flags
-the latest derivatives; the state topics ``imu`` and ``odom`` (and ``air_velocity`` when
-present), sampled onto the IMU stamps by a
+the latest derivatives (a WARN status, e.g. ``not identifiable: Cm/elevator``, counts as not
+valid); ``derivatives_std`` (the same layout: their standard deviations; a required derivative
+whose σ exceeds ``max_relative_std`` × its magnitude is not used); the state topics ``imu``
+and ``odom`` (and ``air_velocity`` when present), sampled onto the IMU stamps by a
 :class:`~aero_sysid.sampling.sampler.CoefficientSampler` for α, q and airspeed.
 
 Output, one per state sample: ``control_command`` (sensor_msgs/JointState, ``header.stamp`` =
@@ -45,7 +47,13 @@ from aero_sysid.nodes.parameters import NodeParameters
 from aero_sysid.nodes.qos import OUTPUT_QOS, STATE_QOS
 from aero_sysid.nodes.startup import run_node
 from aero_sysid.nodes.state_input import StateInput
-from aero_sysid.parameters import ParameterSpec, vehicle_from, VEHICLE_SPECS
+from aero_sysid.parameters import (
+    geometry_from,
+    GEOMETRY_SPECS,
+    ParameterSpec,
+    vehicle_from,
+    VEHICLE_SPECS,
+)
 from aero_sysid.sampling.sampler import SamplerConfig
 from aero_sysid.sampling.samples import Sample
 
@@ -88,6 +96,9 @@ CONTROLLER_SPECS = (
                   'time constant of the angle-of-attack reference, s', minimum=0.0),
     ParameterSpec('max_increment', _DEFAULT.max_increment,
                   'bound of the elevator increment, rad', minimum=0.0, maximum=1.6),
+    ParameterSpec('max_relative_std', _DEFAULT.max_relative_std,
+                  'a required derivative whose standard deviation exceeds this times its '
+                  'magnitude is not used (fallback gains)', minimum=0.0),
     ParameterSpec('use_estimate_status', True,
                   "stamp and flag derivatives by the estimator's estimate_status; false: "
                   'every derivatives message is valid at the latest state stamp',
@@ -106,7 +117,7 @@ def controller_config_from(values: Mapping[str, Any]) -> PitchControlConfig:
         stale_timeout=values['stale_timeout'],
         fallback=Gains(values['fallback.k_alpha'], values['fallback.k_q']),
         blend_time=values['blend_time'], alpha_washout=values['alpha_washout'],
-        max_increment=values['max_increment'])
+        max_increment=values['max_increment'], max_relative_std=values['max_relative_std'])
 
 
 class ControllerNode(Node):
@@ -114,8 +125,9 @@ class ControllerNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('controller', **kwargs)
-        self._params = NodeParameters(self, VEHICLE_SPECS + CONTROLLER_SPECS,
-                                      checks=(vehicle_from, controller_config_from),
+        self._params = NodeParameters(self, VEHICLE_SPECS + GEOMETRY_SPECS + CONTROLLER_SPECS,
+                                      checks=(vehicle_from, geometry_from,
+                                              controller_config_from),
                                       on_change=self._on_parameters)
         values = self._params.values()
         self._vehicle = vehicle_from(values)
@@ -125,18 +137,21 @@ class ControllerNode(Node):
         self._rates = Rates()
         self._counts: Counter[str] = Counter()
         self._latest: Optional[LabelledArray] = None   # the latest derivatives received
+        self._latest_std: Optional[LabelledArray] = None   # and their standard deviations
         self._stamp: Optional[float] = None            # s, latest state sample
         self._altitude = 0.0                           # m, latest odometry
         self._pub = self.create_publisher(JointState, 'control_command', OUTPUT_QOS)
         # Created before the status subscription: when both are ready, derivatives go first.
         self._derivatives_sub = self.create_subscription(
             Float64MultiArray, 'derivatives', self._on_derivatives, OUTPUT_QOS)
+        self._std_sub = self.create_subscription(
+            Float64MultiArray, 'derivatives_std', self._on_std, OUTPUT_QOS)
         if self._use_status:
             self._status_sub = self.create_subscription(
                 DiagnosticStatus, 'estimate_status', self._on_status, OUTPUT_QOS)
         self._odom_sub = self.create_subscription(Odometry, 'odom', self._on_odom, STATE_QOS)
         self._input = StateInput(self, self._vehicle, SAMPLER_CONFIG, self._on_samples,
-                                 self._health)
+                                 self._health, geometry=geometry_from(values))
         self._diagnostics = DiagnosticsPublisher(self, self._statuses)
 
     @property
@@ -158,7 +173,15 @@ class ControllerNode(Node):
                                                     f'bad derivatives message ({exc})')
             return
         if not self._use_status:
-            self._controller.update_derivatives(self._latest, self._stamp or 0.0, True)
+            self._controller.update_derivatives(self._latest, self._stamp or 0.0, True,
+                                                std=self._latest_std)
+
+    def _on_std(self, msg: Float64MultiArray) -> None:
+        try:
+            self._latest_std = decode(msg)
+        except InvalidMessage as exc:
+            self._latest_std = None
+            self._warn(f'bad_derivatives_std_{exc.reason}', f'derivatives_std: {exc.detail}')
 
     def _on_status(self, msg: DiagnosticStatus) -> None:
         values = {kv.key: kv.value for kv in msg.values}
@@ -171,7 +194,8 @@ class ControllerNode(Node):
         reason = msg.message if not valid else ''
         if self._latest is None and valid:
             valid, reason = False, 'no derivatives received for this estimate'
-        self._controller.update_derivatives(self._latest, stamp, valid, reason)
+        self._controller.update_derivatives(self._latest, stamp, valid, reason,
+                                            std=self._latest_std)
 
     # --- state, commands ---------------------------------------------------------------------
 

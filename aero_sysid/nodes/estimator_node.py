@@ -5,13 +5,17 @@ For every state sample the sampler completes it publishes, in this order:
 - ``derivatives`` (std_msgs/Float64MultiArray, 2-D, rows = coefficients, columns = inputs; first,
   as the controllers' input) and ``coefficients`` (1-D labelled), as docs/interface.md says, once
   a model is loaded;
+- ``derivatives_std`` and ``coefficients_std`` (the same layouts and labels): one standard
+  deviation per entry (:mod:`aero_sysid.identification.uncertainty`; NaN for a model without a
+  noise model), published with the estimate;
 - ``estimate_status`` (diagnostic_msgs/DiagnosticStatus): level OK for a valid estimate, WARN
-  when the sample lies outside the training envelope (the numbers above are still published),
+  when the sample lies outside the training envelope (the numbers above are still published)
+  or a checked derivative is not identifiable (message ``not identifiable: Cm/elevator``),
   ERROR when no model is loaded yet or the estimate is not finite (nothing is published on the
-  two estimate topics); the message says why, and ``values`` carry ``stamp`` (s, the state
+  estimate topics); the message says why, and ``values`` carry ``stamp`` (s, the state
   sample's stamp), ``valid`` and ``model_version``.
 
-All three are published as CDR bytes written straight from the numbers (the layout of the two
+All are published as CDR bytes written straight from the numbers (the layout of the two
 arrays is serialised once per model), not as messages built per estimate; the state topics are
 taken as bytes too (:mod:`aero_sysid.nodes.state_input`), and the node spins on rclpy's
 EventsExecutor (:mod:`aero_sysid.nodes.startup`).
@@ -56,6 +60,8 @@ from aero_sysid.nodes.qos import MODEL_QOS, OUTPUT_QOS
 from aero_sysid.nodes.startup import run_node
 from aero_sysid.nodes.state_input import StateInput
 from aero_sysid.parameters import (
+    geometry_from,
+    GEOMETRY_SPECS,
     ParameterSpec,
     sampler_config_from,
     SAMPLER_SPECS,
@@ -87,8 +93,8 @@ class EstimatorNode(Node):
         self._loaded: Optional[AeroModel] = None   # checked by the parameter callback
         self._sampler_config = partial(sampler_config_from, with_coefficients=False)
         self._params = NodeParameters(
-            self, VEHICLE_SPECS + SAMPLER_SPECS + ESTIMATOR_SPECS,
-            checks=(vehicle_from, self._sampler_config, self._check_model),
+            self, VEHICLE_SPECS + GEOMETRY_SPECS + SAMPLER_SPECS + ESTIMATOR_SPECS,
+            checks=(vehicle_from, geometry_from, self._sampler_config, self._check_model),
             on_change=self._on_parameters)
         values = self._params.values()
         self._names = (tuple(values['sampler.inputs']), tuple(values['sampler.coefficients']))
@@ -102,11 +108,16 @@ class EstimatorNode(Node):
                                                        OUTPUT_QOS)
         self._pub_derivatives = self.create_publisher(Float64MultiArray, 'derivatives',
                                                       OUTPUT_QOS)
+        self._pub_derivatives_std = self.create_publisher(Float64MultiArray, 'derivatives_std',
+                                                          OUTPUT_QOS)
+        self._pub_coefficients_std = self.create_publisher(Float64MultiArray,
+                                                           'coefficients_std', OUTPUT_QOS)
         self._pub_status = self.create_publisher(DiagnosticStatus, 'estimate_status', OUTPUT_QOS)
         self._install_loaded()
         timeout = values['source_timeout']
         self._input = StateInput(self, vehicle_from(values), self._sampler_config(values),
-                                 self._on_samples, self._health, stale_timeout_s=timeout)
+                                 self._on_samples, self._health, stale_timeout_s=timeout,
+                                 geometry=geometry_from(values))
         self._stale_timer = self.create_timer(min(timeout / 2.0, 0.1), self._check_sources)
         if values['use_model_topic']:
             self._model_sub = self.create_subscription(UInt8MultiArray, 'model', self._on_model,
@@ -180,6 +191,8 @@ class EstimatorNode(Node):
             coefficients, derivatives = self._serialisers
             self._pub_derivatives.publish(derivatives(estimate.jacobian))
             self._pub_coefficients.publish(coefficients(estimate.coefficients))
+            self._pub_derivatives_std.publish(derivatives(estimate.jacobian_std))
+            self._pub_coefficients_std.publish(coefficients(estimate.coefficients_std))
         else:
             self._warn('non_finite_estimate', f'at {estimate.stamp:.3f} s: not published')
         if not estimate.valid:

@@ -23,7 +23,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from aero_sysid.errors import ConfigError
-from aero_sysid.parameters import ParameterSpec
+from aero_sysid.parameters import ParameterSpec, resolve_axes
 
 
 def parameter_type(spec: ParameterSpec) -> Parameter.Type:
@@ -80,14 +80,14 @@ class NodeParameters:
                 lambda params: on_change({p.name for p in params if p.name in self._specs}))
 
     def values(self) -> dict[str, Any]:
-        """Current value of every declared parameter that has one."""
+        """Current value of every declared parameter that has one (``sampler.axes`` resolved)."""
         out: dict[str, Any] = {}
         for name in self._specs:
             try:
                 out[name] = self._node.get_parameter(name).value
             except ParameterUninitializedException:
                 continue
-        return out
+        return resolve_axes(out) if 'sampler.axes' in out else out
 
     def __getitem__(self, name: str) -> Any:
         """Current value of one parameter."""

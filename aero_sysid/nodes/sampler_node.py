@@ -21,6 +21,8 @@ from aero_sysid.nodes.qos import SAMPLES_QOS
 from aero_sysid.nodes.startup import run_node
 from aero_sysid.nodes.state_input import StateInput
 from aero_sysid.parameters import (
+    geometry_from,
+    GEOMETRY_SPECS,
     sampler_config_from,
     TRAINING_SAMPLER_SPECS,
     vehicle_from,
@@ -36,8 +38,9 @@ class SamplerNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('sampler', **kwargs)
-        self._params = NodeParameters(self, VEHICLE_SPECS + TRAINING_SAMPLER_SPECS,
-                                      checks=(vehicle_from, sampler_config_from),
+        self._params = NodeParameters(self,
+                                      VEHICLE_SPECS + GEOMETRY_SPECS + TRAINING_SAMPLER_SPECS,
+                                      checks=(vehicle_from, geometry_from, sampler_config_from),
                                       on_change=self._on_parameters)
         values = self._params.values()
         self._health = Health()
@@ -45,7 +48,8 @@ class SamplerNode(Node):
         self._types = rclpy_types()
         self._pub = self.create_publisher(Float64MultiArray, 'samples', SAMPLES_QOS)
         self._input = StateInput(self, vehicle_from(values), sampler_config_from(values),
-                                 self._publish, self._health)
+                                 self._publish, self._health,
+                                 geometry=geometry_from(values))
         self._diagnostics = DiagnosticsPublisher(self, self._statuses)
 
     def _publish(self, samples: list[Sample]) -> None:

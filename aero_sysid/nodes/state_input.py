@@ -1,6 +1,7 @@
 """State topics in, coefficient samples out: the wiring the sampler and estimator nodes share.
 
-Subscribes to ``imu``, ``odom``, ``controls``, ``air_velocity`` and ``thrust`` (best effort, see
+Subscribes to ``imu``, ``odom``, ``controls``, ``air_velocity``, ``thrust`` and the measured
+``mass``, ``static_temperature`` and ``static_pressure`` (best effort, see
 :mod:`aero_sysid.nodes.qos`), feeds every message to one
 :class:`~aero_sysid.sampling.sampler.CoefficientSampler` and hands the samples it completes to the
 node. Messages are taken as their CDR bytes (``raw=True``) and the sampler reads only the fields it
@@ -24,17 +25,19 @@ from rclpy.clock import JumpThreshold, ROSClock, TimeJump
 from rclpy.duration import Duration
 from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
-from sensor_msgs.msg import Imu, JointState
+from sensor_msgs.msg import FluidPressure, Imu, JointState, Temperature
+from std_msgs.msg import Float64
 
 from aero_sysid.health import Health, SourceWatch, STAMP_REASONS, StampMonitor, Status
 from aero_sysid.messages.records import NS_PER_S
 from aero_sysid.nodes.qos import STATE_QOS
 from aero_sysid.sampling.sampler import CoefficientSampler, SamplerConfig
 from aero_sysid.sampling.samples import Sample
-from aero_sysid.sampling.vehicle import Vehicle
+from aero_sysid.sampling.vehicle import SensorGeometry, Vehicle
 
 STATE_TYPES = {'imu': Imu, 'odom': Odometry, 'controls': JointState,
-               'air_velocity': Vector3Stamped, 'thrust': WrenchStamped}
+               'air_velocity': Vector3Stamped, 'thrust': WrenchStamped, 'mass': Float64,
+               'static_temperature': Temperature, 'static_pressure': FluidPressure}
 # Sampler counters that count normal traffic rather than faults.
 _TRAFFIC_PREFIXES = ('accepted_', 'ignored_')
 _TRAFFIC_KEYS = ('samples', 'resets')
@@ -58,7 +61,8 @@ class StateInput:
 
     def __init__(self, node: Node, vehicle: Vehicle, config: SamplerConfig,
                  on_samples: Callable[[list[Sample]], None], health: Health,
-                 stale_timeout_s: float = 1.0) -> None:
+                 stale_timeout_s: float = 1.0,
+                 geometry: SensorGeometry = SensorGeometry()) -> None:
         self._node = node
         self._on_samples = on_samples
         self._health = health
@@ -66,7 +70,8 @@ class StateInput:
         self.stamps = StampMonitor()
         self.sources = SourceWatch(stale_timeout_s)
         self.last_input: Optional[float] = None   # time.monotonic() of the last message
-        self.sampler = CoefficientSampler(vehicle, config)
+        self._geometry = geometry
+        self.sampler = CoefficientSampler(vehicle, config, geometry)
         self._seen: dict[str, int] = {}
         self._seen_rejections: dict[tuple[str, str], int] = {}
         self._clock = node.get_clock()
@@ -92,7 +97,7 @@ class StateInput:
     def rebuild(self, vehicle: Vehicle, config: SamplerConfig) -> None:
         """Replace the sampler (new parameters); what the old one held is dropped."""
         self._account()
-        self.sampler = CoefficientSampler(vehicle, config)
+        self.sampler = CoefficientSampler(vehicle, config, self._geometry)
         self._seen, self._seen_rejections = {}, {}
         self._node.get_logger().info('sampler parameters changed: sampler restarted')
 

@@ -25,6 +25,7 @@ from aero_sysid.identification.checkpoint import load_model, model_to_bytes, sav
 from aero_sysid.identification.model import AeroModel
 from aero_sysid.identification.training import IncrementalTrainer, online_config
 from aero_sysid.identification.training_parameters import training_config_from, TRAINING_SPECS
+from aero_sysid.identification.uncertainty import with_uncertainty
 from aero_sysid.messages.arrays import decode
 from aero_sysid.messages.sample_arrays import sample_from_array
 from aero_sysid.nodes.diagnostics import DiagnosticsPublisher
@@ -37,7 +38,7 @@ from aero_sysid.sampling.samples import SampleSet
 STALE_AFTER_S = 5.0
 _NAMES = {s.name: s for s in SAMPLER_SPECS}
 TRAINER_SPECS = (
-    _NAMES['sampler.inputs'], _NAMES['sampler.coefficients'],
+    _NAMES['sampler.axes'], _NAMES['sampler.inputs'], _NAMES['sampler.coefficients'],
     ParameterSpec('buffer_size', 20000, 'samples kept for training (crowded envelope cells '
                   'are thinned first)', minimum=10, read_only=True),
     ParameterSpec('update_period', 1.0, 'seconds between two training updates', minimum=0.05),
@@ -121,6 +122,11 @@ class TrainerNode(Node):
         self._counts['updates'] += 1
         if model is None:
             return
+        try:   # the per-sample σ of the estimates (aero_sysid.identification.uncertainty)
+            model = with_uncertainty(model, self._trainer.samples())
+        except ValueError as exc:   # a degenerate buffer (LinAlgError is one)
+            self._warn('no_uncertainty', f'model version {model.version} has no noise model '
+                                         f'({exc}): its σ are NaN')
         self._publish(model)
         rmse = ', '.join(f'{k} {v:.3g}' for k, v in model.config.metadata.get(
             'validation_rmse', {}).items())

@@ -158,6 +158,29 @@ def time_windows(start: Optional[float], end: Optional[float],
     return windows
 
 
+def check_windows(windows: Sequence[tuple[float, float]], span_ns: tuple[int, int],
+                  bag: 'str | Path') -> None:
+    """Raise ConfigError naming the bag and its time span for a window that starts past it."""
+    duration = (span_ns[1] - span_ns[0]) / NS_PER_S
+    for lo, hi in windows:
+        if lo >= duration:
+            raise ConfigError(f'{bag}: window {lo:g}:{hi:g} s is outside the bag, which spans '
+                              f'0 to {duration:.3f} s from its start '
+                              f'({span_ns[0] / NS_PER_S:.3f} to {span_ns[1] / NS_PER_S:.3f} s)')
+
+
+def in_windows(stamps_s: np.ndarray, windows: Sequence[tuple[float, float]],
+               span_ns: tuple[int, int]) -> np.ndarray:
+    """Mask (N,) of the stamps (s) within any window (s from the bag's start; none given: all)."""
+    if not windows:
+        return np.ones(len(stamps_s), dtype=bool)
+    since = (np.asarray(stamps_s) * NS_PER_S - span_ns[0]) / NS_PER_S
+    keep = np.zeros(len(since), dtype=bool)
+    for lo, hi in windows:
+        keep |= (since >= lo) & (since <= hi)
+    return keep
+
+
 def select_segments(samples: SampleSet, windows: Sequence[tuple[float, float]],
                     span_ns: tuple[int, int], bag: 'str | Path') -> SampleSet:
     """The samples stamped within any window (s from the bag's start; none given: all).
@@ -167,16 +190,10 @@ def select_segments(samples: SampleSet, windows: Sequence[tuple[float, float]],
     """
     if not windows:
         return samples
-    duration = (span_ns[1] - span_ns[0]) / NS_PER_S
-    since = (np.asarray(samples.stamps) * NS_PER_S - span_ns[0]) / NS_PER_S
-    keep = np.zeros(len(samples), dtype=bool)
-    for lo, hi in windows:
-        if lo >= duration:
-            raise ConfigError(f'{bag}: window {lo:g}:{hi:g} s is outside the bag, which spans '
-                              f'0 to {duration:.3f} s from its start '
-                              f'({span_ns[0] / NS_PER_S:.3f} to {span_ns[1] / NS_PER_S:.3f} s)')
-        keep |= (since >= lo) & (since <= hi)
+    check_windows(windows, span_ns, bag)
+    keep = in_windows(samples.stamps, windows, span_ns)
     if not keep.any():
+        duration = (span_ns[1] - span_ns[0]) / NS_PER_S
         raise ConfigError(f'{bag}: no valid sample in the window(s) '
                           f'{", ".join(f"{lo:g}:{hi:g}" for lo, hi in windows)} s (the bag '
                           f'spans 0 to {duration:.3f} s from its start)')

@@ -16,6 +16,17 @@ DEFAULT_COEFFICIENTS = ('CL', 'CD', 'Cm')
 ALL_COEFFICIENTS = ('CL', 'CD', 'Cm', 'CY', 'Cl', 'Cn')
 KINEMATIC_INPUTS = ('alpha', 'beta', 'q_hat', 'p_hat', 'r_hat', 'alpha_dot_hat', 'airspeed')
 CONTROL_INPUTS = ('elevator', 'aileron', 'rudder', 'throttle')
+# The axis sets a model can be identified on: name → (inputs, coefficients). Longitudinal is the
+# default above; lateral keeps alpha (Cl_r and Cn_p grow with lift); full is all six degrees of
+# freedom over every rate and control (alpha_dot_hat stays an opt-in input, as it is in the
+# longitudinal set).
+AXES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    'longitudinal': (DEFAULT_INPUTS, DEFAULT_COEFFICIENTS),
+    'lateral': (('alpha', 'beta', 'p_hat', 'r_hat', 'airspeed', 'aileron', 'rudder'),
+                ('CY', 'Cl', 'Cn')),
+    'full': (('alpha', 'beta', 'p_hat', 'q_hat', 'r_hat', 'airspeed') + CONTROL_INPUTS,
+             ALL_COEFFICIENTS),
+}
 # Sample flags (bits): what was measured rather than taken from the vehicle file or assumed.
 FLAG_AIR_VELOCITY = 1   # air data from the air_velocity topic (else odometry: calm air)
 FLAG_THRUST = 2         # thrust subtracted (else the coefficients include propulsion)

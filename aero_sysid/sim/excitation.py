@@ -15,6 +15,9 @@ Manoeuvres (``NAME`` in :data:`MANOEUVRES`; parameters in :func:`parse_manoeuvre
 - ``sweep``: logarithmic frequency sweep from ``f_start`` to ``f_end`` Hz.
 - ``throttle_steps``: throttle held at each of ``levels`` × ``amplitude`` for ``dwell`` s.
 - ``stall``: slow pull to beyond the stall at reduced power, then a push-and-power recovery.
+- ``sideslip``: steady-heading sideslips, rudder held at +A then -A with cross-controlled aileron.
+- ``bank_to_bank``: aileron pulses rolling to one bank, holding, rolling through to the other
+  and back to wings level.
 
 Randomness (the multisine's phase-search starts) comes from the generator passed in, so a
 schedule is reproducible from its seed.
@@ -225,9 +228,49 @@ def stall(approach: float = 12.0, hold: float = 1.5, recovery: float = 8.0,
     return Manoeuvre('stall', float(duration), increments)
 
 
+def sideslip(amplitude: 'float | None' = None, aileron_ratio: float = -0.45, ramp: float = 1.0,
+             hold: float = 3.0, settle: float = 2.0) -> Manoeuvre:
+    """Steady sideslips: rudder +A, then -A, each held ``hold`` s after a ``ramp`` s, then 0.
+
+    The aileron is cross-controlled at ``aileron_ratio`` × the rudder: -0.45 is the RPV's
+    wings-level steady sideslip (Cl = Cn = 0 at p̂ = r̂ = 0 with its Cl_β, Cn_β, Cl_δa, Cn_δa,
+    Cl_δr, Cn_δr: β ≈ 0.91 δr).
+    """
+    a = _amplitude('rudder', amplitude)
+    edges = [0.0, ramp + hold, 3.0 * ramp + 2.0 * hold]
+    widths = [ramp, 2.0 * ramp, ramp]
+
+    def increments(t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        out = np.zeros((t.size, len(CONTROL_NAMES)))
+        rudder = _levels(t, edges, [a, -a, 0.0], widths)
+        out[:, _axis('rudder')] = rudder
+        out[:, _axis('aileron')] = aileron_ratio * rudder
+        return out
+    return Manoeuvre('sideslip', 4.0 * ramp + 2.0 * hold + settle, increments)
+
+
+def bank_to_bank(amplitude: 'float | None' = None, roll: float = 2.0, hold: float = 2.0,
+                 settle: float = 2.0, transition: float = 0.2) -> Manoeuvre:
+    """Bank-to-bank roll on the aileron, to the right bank, through to the left and back level.
+
+    -A (rolls right) for ``roll`` s, ``hold`` s at neutral, +A for 2 ``roll`` s, ``hold`` s,
+    -A for ``roll`` s, then ``settle`` s at neutral.
+
+    The bank reached is about the steady roll rate -(Cl_δa / Cl_p)·A·2V/b times ``roll``
+    (the RPV at 23 m/s: 0.06 rad for 2 s gives about 28 deg).
+    """
+    a = _amplitude('aileron', amplitude)
+    edges = np.cumsum([0.0, roll, hold, 2.0 * roll, hold, roll]).tolist()
+    levels = [-a, 0.0, a, 0.0, -a, 0.0]
+    return Manoeuvre('bank_to_bank', edges[-1] + settle,
+                     _on_axis(_axis('aileron'), lambda t: _levels(t, edges, levels, transition)))
+
+
 MANOEUVRES: dict[str, Callable[..., Manoeuvre]] = {
     'trim': hold, 'doublet': doublet, '3211': three_two_one_one, 'multisine': multisine,
-    'sweep': sweep, 'throttle_steps': throttle_steps, 'stall': stall,
+    'sweep': sweep, 'throttle_steps': throttle_steps, 'stall': stall, 'sideslip': sideslip,
+    'bank_to_bank': bank_to_bank,
 }
 
 

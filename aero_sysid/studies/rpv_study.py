@@ -163,10 +163,12 @@ def quasi_steady_derivatives(derivatives: TruthSeries, index: np.ndarray, airspe
 
     ``derivatives``: the ``truth/derivatives`` series; ``index`` (N,) its rows at the samples;
     ``airspeed`` (N,) m/s; ``density`` (N,) kg/m³; ``pairs``: (coefficient, input) with the input
-    in :data:`QUASI_STEADY_INPUTS`. Returns derivative key → (N,).
+    in :data:`QUASI_STEADY_INPUTS`, or of a coefficient without an α̇ term (CY, Cl, Cn: its
+    reference is the recorded column). Returns derivative key → (N,).
 
     Raises:
-        ValueError: an input outside :data:`QUASI_STEADY_INPUTS` (its α̇ term needs the thrust).
+        ValueError: an input outside :data:`QUASI_STEADY_INPUTS` of a coefficient with an α̇
+            term (that term's elimination needs the thrust).
     """
     def d(row: str, col: str) -> np.ndarray:
         return derivatives.get(row, col)[index]
@@ -176,6 +178,9 @@ def quasi_steady_derivatives(derivatives: TruthSeries, index: np.ndarray, airspe
     denominator = 1.0 + z * k * d('CL', ALPHA_DOT)
     out = {}
     for coefficient, name in pairs:
+        if not np.any(d(coefficient, ALPHA_DOT)):
+            out[key(coefficient, name)] = d(coefficient, name)
+            continue
         if name not in QUASI_STEADY_INPUTS:
             raise ValueError(f'no quasi-steady reference for d{coefficient}/d{name} (inputs: '
                              f'{", ".join(QUASI_STEADY_INPUTS)})')
@@ -395,15 +400,19 @@ class StudyResult:
 
 def compare(name: str, training: Sequence['str | Path'], validation: Sequence['str | Path'],
             vehicle: Vehicle, config: StudyConfig = DEFAULT, *,
-            progress: Optional[Progress] = None) -> StudyResult:
+            progress: Optional[Progress] = None,
+            pairs: Sequence[tuple[str, str]] = ASSESSED) -> StudyResult:
     """Fit both models to the ``training`` bags; evaluate them on each ``validation`` bag.
+
+    ``pairs``: the (coefficient, input) derivatives assessed (coefficients of
+    ``config.sampler``).
 
     Raises:
         BagError: a bag is missing or unreadable, or has no truth topics.
     """
     start = time.perf_counter()
-    train = [load_flight(p, vehicle, config.sampler) for p in training]
-    checks = [load_flight(p, vehicle, config.sampler) for p in validation]
+    train = [load_flight(p, vehicle, config.sampler, pairs=pairs) for p in training]
+    checks = [load_flight(p, vehicle, config.sampler, pairs=pairs) for p in validation]
     fit = fit_methods(train, config, progress=progress, label=name)
     return StudyResult(name, tuple(f.name for f in train), fit,
                        {f.name: evaluate(fit, f) for f in checks}, time.perf_counter() - start)
@@ -512,10 +521,11 @@ def stall_ratios(result: StudyResult) -> dict[str, dict[str, float]]:
     return out
 
 
-def format_table(results: Sequence[StudyResult]) -> str:
+def format_table(results: Sequence[StudyResult], *,
+                 coefficients: Sequence[str] = ('CL', 'CD', 'Cm'),
+                 assessed: Sequence[tuple[str, str]] = ASSESSED) -> str:
     """The comparison as fixed-width text: NRMS, linear-region and stall derivative errors."""
-    coefficients = ('CL', 'CD', 'Cm')
-    derivative_keys = [key(c, n) for c, n in ASSESSED]
+    derivative_keys = [key(c, n) for c, n in assessed]
     head = (f'{"study / flight":<30} {"method":<8}' + ''.join(f' {c:>7}' for c in coefficients)
             + ''.join(f' {k:>11}' for k in derivative_keys))
     lines = ['Coefficient NRMS at the true state; derivatives: median relative error, '

@@ -19,7 +19,8 @@ from aero_sysid.studies.rpv_study import Evaluation, key, LINEAR_ALPHA, STALL_AL
 PathLike = Union[str, Path]
 COLOURS = {'truth': 'k', 'network': 'tab:blue', 'ols': 'tab:orange'}
 LABELS = {'network': 'network', 'ols': 'OLS'}
-UNITS = {'alpha': '1/rad', 'q_hat': '', 'elevator': '1/rad', 'airspeed': 's/m', 'throttle': ''}
+UNITS = {'alpha': '1/rad', 'q_hat': '', 'elevator': '1/rad', 'airspeed': 's/m', 'throttle': '',
+         'beta': '1/rad', 'p_hat': '', 'r_hat': '', 'aileron': '1/rad', 'rudder': '1/rad'}
 
 
 def _save(fig: Figure, path: PathLike) -> None:
@@ -166,10 +167,12 @@ def noise_sweep(factors: Sequence[float],
     _save(fig, path)
 
 
-def study_figures(result: StudyResult, folder: PathLike, prefix: str = 'rpv') -> list[Path]:
+def study_figures(result: StudyResult, folder: PathLike, prefix: str = 'rpv', *,
+                  coefficients: Sequence[str] = ('CL', 'Cm')) -> list[Path]:
     """Every figure of one comparison into ``folder``; returns the files written.
 
-    Variants: ``<prefix>_<name>_CL.png`` and ``_Cm.png`` (figures 5 and 6), ``_derivatives.png``
+    Variants: ``<prefix>_<name>_<coefficient>.png`` for each of ``coefficients`` (default CL and
+    Cm: figures 5 and 6), ``_derivatives.png``
     and ``_training.png``, all on the validation flight. With α above
     :data:`~aero_sysid.studies.rpv_study.STALL_ALPHA` on the validation flight (the stall
     comparison), also ``_lift_curve.png``.
@@ -180,7 +183,7 @@ def study_figures(result: StudyResult, folder: PathLike, prefix: str = 'rpv') ->
              f'trained on {", ".join(result.training)}')
     stem = f'{prefix}_{result.name}'
     files = []
-    for coefficient in ('CL', 'Cm'):
+    for coefficient in coefficients:
         files.append(folder / f'{stem}_{coefficient}.png')
         coefficient_history(check, coefficient, files[-1], title=f'{where}\n{coefficient} at '
                             'the true state')

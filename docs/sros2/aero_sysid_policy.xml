@@ -8,6 +8,7 @@
           <topics subscribe="ALLOW">
             <topic>imu</topic><topic>odom</topic><topic>controls</topic>
             <topic>air_velocity</topic><topic>thrust</topic>
+            <topic>mass</topic><topic>static_temperature</topic><topic>static_pressure</topic>
           </topics>
           <topics publish="ALLOW"><topic>samples</topic><topic>diagnostics</topic></topics>
         </profile>
@@ -28,10 +29,12 @@
           <xi:include href="common/node.xml" xpointer="xpointer(/profile/*)"/>
           <topics subscribe="ALLOW">
             <topic>imu</topic><topic>odom</topic><topic>controls</topic>
-            <topic>air_velocity</topic><topic>thrust</topic><topic>model</topic>
+            <topic>air_velocity</topic><topic>thrust</topic>
+            <topic>mass</topic><topic>static_temperature</topic><topic>static_pressure</topic><topic>model</topic>
           </topics>
           <topics publish="ALLOW">
             <topic>coefficients</topic><topic>derivatives</topic>
+            <topic>coefficients_std</topic><topic>derivatives_std</topic>
             <topic>estimate_status</topic><topic>diagnostics</topic>
           </topics>
         </profile>
@@ -44,9 +47,24 @@
           <topics subscribe="ALLOW">
             <topic>imu</topic><topic>odom</topic><topic>controls</topic>
             <topic>air_velocity</topic><topic>thrust</topic>
-            <topic>derivatives</topic><topic>estimate_status</topic>
+            <topic>mass</topic><topic>static_temperature</topic><topic>static_pressure</topic>
+            <topic>derivatives</topic><topic>derivatives_std</topic><topic>estimate_status</topic>
           </topics>
           <topics publish="ALLOW"><topic>control_command</topic><topic>diagnostics</topic></topics>
+        </profile>
+      </profiles>
+    </enclave>
+    <enclave path="/aero_sysid/lateral_controller">
+      <profiles>
+        <profile ns="/" node="lateral_controller">
+          <xi:include href="common/node.xml" xpointer="xpointer(/profile/*)"/>
+          <topics subscribe="ALLOW">
+            <topic>imu</topic><topic>odom</topic><topic>controls</topic>
+            <topic>air_velocity</topic><topic>thrust</topic>
+            <topic>mass</topic><topic>static_temperature</topic><topic>static_pressure</topic>
+            <topic>derivatives</topic><topic>derivatives_std</topic><topic>estimate_status</topic>
+          </topics>
+          <topics publish="ALLOW"><topic>lateral_command</topic><topic>diagnostics</topic></topics>
         </profile>
       </profiles>
     </enclave>

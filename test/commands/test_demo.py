@@ -23,7 +23,7 @@ def demo(tmp_path_factory, repo_root):
         pytest.fail('shipped bags missing (aero-sysid make-bags)')
     out = tmp_path_factory.mktemp('demo') / 'out'
     run = subprocess.run([sys.executable, '-m', 'aero_sysid.cli', 'demo', '--quick', '--out',
-                          str(out)], capture_output=True, text=True, timeout=300)
+                          str(out)], capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
     return out, json.loads((out / 'summary.json').read_text()), run.stdout
 
@@ -31,20 +31,32 @@ def demo(tmp_path_factory, repo_root):
 def test_demo_prints_progress_and_where_the_outputs_went(demo):
     out, _, stdout = demo
     lines = stdout.splitlines()
-    for i, stage in enumerate(('lift curve', 'RPV study', 'replay', 'closed loop')):
-        assert f'demo [{i + 1}/4] {stage} ...' in lines
+    stages = ('lift curve', 'RPV study', 'replay', 'closed loop', 'lateral study',
+              'lateral closed loop')
+    for i, stage in enumerate(stages):
+        assert f'demo [{i + 1}/{len(stages)}] {stage} ...' in lines
     assert any(line.startswith('rpv-study: stall: simulating stall_check') for line in lines)
     assert lines[-1].startswith('demo: done in ') and str(out.resolve()) in lines[-1]
     summary = (out / 'summary.md').read_text()
     for heading in ('## Lift curve', '## RPV study', '## Replay', '## Closed-loop doublet',
-                    '## Files'):
+                    '## Lateral-directional study (6-DOF)', '## Lateral closed loop', '## Files'):
         assert heading in summary
 
 
 def test_summary_has_every_stage_and_number(demo):
     out, s, _ = demo
     assert s['quick'] is True
-    assert set(s['stage_times_s']) == {'lift curve', 'RPV study', 'replay', 'closed loop'}
+    assert set(s['stage_times_s']) == {'lift curve', 'RPV study', 'replay', 'closed loop',
+                                       'lateral study', 'lateral closed loop'}
+    # The Dutch-roll damping designed is the one flown: within 5 % on the network's derivatives
+    # (their error on the noisy flight; test_lateral_control.py holds the tighter truth case).
+    loop = s['lateral_closed_loop']['network derivatives']
+    assert loop['damping'] == pytest.approx(loop['designed_damping'], rel=0.05)
+    assert loop['damping'] > s['lateral_closed_loop']['open loop']['damping'] + 0.15
+    # The lateral study's own targets (never worse than OLS beyond its standard error; Cl_p,
+    # Cn_r, Cl_beta, Cn_beta within 10 % clean, 25 % noisy or turbulent), checked by the study.
+    assert s['lateral_study']['targets_missed'] == {
+        'lateral_clean': [], 'lateral_noisy': [], 'lateral_turbulent': []}
     rows = {r['label']: r for r in s['lift_curve']['rows']}
     assert rows['converged']['slope_rms_percent_of_peak'] < 5.0
     assert set(s['rpv_study']) == {'clean', 'noisy', 'turbulent', 'stall'}

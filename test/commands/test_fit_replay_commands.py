@@ -14,6 +14,7 @@ from aero_sysid.identification.checkpoint import load_model
 from aero_sysid.messages.bagio import BagWriter, read_messages
 from aero_sysid.parameters import load_vehicle
 from aero_sysid.sampling.sampler import sample_bag, SamplerConfig
+from aero_sysid.sampling.samples import AXES
 
 from flight_messages import AnalyticFlight
 from ros_helpers import BIN, REPO
@@ -43,6 +44,9 @@ def model(bag: Path) -> Path:
                   '--ensemble', '1', '--epochs', '50', '--seed', '3')
     assert result.returncode == 0, result.stderr
     assert '400 samples from 1 bag(s)' in result.stdout
+    # Every derivative at the flight's median condition, with ±2σ and a verdict.
+    verdicts = result.stdout.split('derivatives at the median condition, ±2σ:')[1]
+    assert len(verdicts.strip().splitlines()) == 3 * 5
     return out
 
 
@@ -73,7 +77,8 @@ def test_replay_writes_one_estimate_per_sample_at_the_sample_stamp(bag, model, t
     by_topic: dict[str, list] = {}
     for topic, t_ns, _ in read_messages(out):
         by_topic.setdefault(topic, []).append(t_ns)
-    assert set(by_topic) == {'coefficients', 'derivatives', 'estimate_status'}
+    assert set(by_topic) == {'coefficients', 'derivatives', 'coefficients_std',
+                             'derivatives_std', 'estimate_status'}
     for stamps in by_topic.values():
         assert np.array_equal(stamps, np.round(causal.stamps * 1e9).astype(np.int64))
 
@@ -87,3 +92,45 @@ def test_replay_refuses_a_corrupt_model_without_output(bag, model, tmp_path):
     assert f'model checkpoint {broken}' in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
     assert not out.exists() and not any(tmp_path.glob('.estimates*'))
+
+
+def test_fit_axes_lateral_and_replay_takes_the_names_from_the_model(bag, tmp_path):
+    model = tmp_path / 'lateral.pt'
+    result = _cli('fit', bag, '--vehicle', PARAMS, '--model', model, '--axes', 'lateral',
+                  '--hidden', '4', '--ensemble', '1', '--epochs', '5', '--seed', '3')
+    assert result.returncode == 0, result.stderr
+    m = load_model(model)
+    assert (m.input_names, m.output_names) == AXES['lateral']
+    # A parameter file that names no inputs or coefficients: replay uses the model's.
+    silent = tmp_path / 'vehicle.yaml'
+    silent.write_text('\n'.join(line for line in PARAMS.read_text().splitlines()
+                                if not line.lstrip().startswith(('sampler:', 'inputs:',
+                                                                 'coefficients:'))))
+    out = tmp_path / 'estimates'
+    result = _cli('replay', bag, '--vehicle', silent, '--model', model, '--out', out,
+                  '--storage', 'sqlite3')
+    assert result.returncode == 0, result.stderr
+    # The shipped file states the longitudinal names: the lateral model is refused.
+    result = _cli('replay', bag, '--vehicle', PARAMS, '--model', model, '--out', out,
+                  '--overwrite')
+    assert result.returncode == 2 and 'differ from the expected' in result.stderr
+
+
+def test_replay_windows_keep_exactly_the_full_replays_estimates_inside_them(bag, model,
+                                                                              tmp_path):
+    full, part = tmp_path / 'full', tmp_path / 'part'
+    assert _cli('replay', bag, '--vehicle', PARAMS, '--model', model, '--out', full).returncode \
+        == 0
+    result = _cli('replay', bag, '--vehicle', PARAMS, '--model', model, '--out', part,
+                  '--segment', '0.5:1.5', '--segment', '2.5:3.0')
+    assert result.returncode == 0, result.stderr
+    start = min(t for _, t, _ in read_messages(bag))
+    inside = [(topic, t, bytes(raw)) for topic, t, raw in read_messages(full, serialised=True)
+              if any(lo <= (t - start) * 1e-9 <= hi for lo, hi in ((0.5, 1.5), (2.5, 3.0)))]
+    # The same samples through the same code: the same bytes, only fewer of them.
+    assert [(topic, t, bytes(raw)) for topic, t, raw in read_messages(part, serialised=True)] \
+        == inside
+    late = _cli('replay', bag, '--vehicle', PARAMS, '--model', model, '--out', tmp_path / 'x',
+                '--start', '9.0')
+    assert late.returncode == 2 and 'outside the bag, which spans 0 to' in late.stderr
+    assert not (tmp_path / 'x').exists()

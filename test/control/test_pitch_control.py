@@ -248,6 +248,27 @@ def _garbled(jacobian, **entries):
     return LabelledArray(values, jacobian.rows, jacobian.cols)
 
 
+def _sigma(jacobian, relative, **entries):
+    """Standard deviations of ``jacobian``: ``relative`` × |value|, other ratios by entry."""
+    ratio = np.full(jacobian.values.shape, relative)
+    for key, value in entries.items():
+        row, col = key.split('__')
+        ratio[jacobian.rows.index(row), jacobian.cols.index(col)] = value
+    return LabelledArray(ratio * np.abs(jacobian.values), jacobian.rows, jacobian.cols)
+
+
+@pytest.mark.parametrize('sigma', ['small', 'unknown', 'at_limit'])
+def test_derivatives_with_small_or_unknown_sigma_are_used(at_trim, vehicle, sigma):
+    j = at_trim['jacobian']
+    std = {'small': _sigma(j, 0.1), 'unknown': _sigma(j, math.nan),
+           'at_limit': _sigma(j, FAST.max_relative_std)}[sigma]   # not above the limit
+    controller = PitchController(vehicle, FAST)
+    controller.update_derivatives(j, 1.0, True, '', std)
+    _step(controller, 0.99)
+    _step(controller, 1.0)
+    assert controller.status.mode == SCHEDULED, controller.status.reason
+
+
 @pytest.mark.parametrize('case,reason', [
     ('none', 'no derivatives yet'),
     ('flagged', 'derivatives invalid: outside the training envelope'),
@@ -257,6 +278,7 @@ def _garbled(jacobian, **entries):
     ('future', 'derivatives stamped 0.700 s after the command'),
     ('missing', 'derivatives unusable: derivatives lack Cm/q_hat'),
     ('sign', 'derivatives unusable: Cm/elevator = 0.5: expected < 0'),
+    ('uncertain', 'derivatives uncertain: Cm/q_hat σ'),
 ])
 def test_fallback_reasons(at_trim, vehicle, case, reason):
     j = at_trim['jacobian']
@@ -269,6 +291,7 @@ def test_fallback_reasons(at_trim, vehicle, case, reason):
         'future': (j, 1.7, True, ''),
         'missing': (LabelledArray(j.values[:, :2], j.rows, j.cols[:2]), 1.0, True, ''),
         'sign': (_garbled(j, Cm__elevator=0.5), 1.0, True, ''),
+        'uncertain': (j, 1.0, True, '', _sigma(j, 0.1, Cm__q_hat=0.6)),
     }
     if case in updates:
         controller.update_derivatives(*updates[case])

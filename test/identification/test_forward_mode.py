@@ -111,8 +111,8 @@ def test_merged_ensemble_is_one_block_diagonal_network():
 
 
 def test_merge_refuses_mixed_architectures():
-    a = random_model((8,), 'tanh', 1)._member_layers()[0]
-    b = random_model((9,), 'tanh', 1)._member_layers()[0]
+    a = random_model((8,), 'tanh', 1).member_layers()[0]
+    b = random_model((9,), 'tanh', 1).member_layers()[0]
     with pytest.raises(ValueError, match='different architectures'):
         merge_members([a, b])
 

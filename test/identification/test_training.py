@@ -291,3 +291,15 @@ def test_the_online_trainer_never_refits_or_polishes_however_it_is_configured():
     with pytest.raises(ConfigError, match='training.lbfgs_polish: the on-line trainer'):
         trainer.config = replace(FAST, lbfgs_polish=5)
     assert trainer.config.lbfgs_polish == 0
+
+
+def test_an_online_model_gets_the_noise_model_the_trainer_node_attaches():
+    from aero_sysid.identification.uncertainty import UncertainModel, with_uncertainty
+
+    data = flight(13, n=900)
+    trainer = IncrementalTrainer(replace(FAST, max_epochs=100), NAMES, COEFS)
+    trainer.add(data)
+    model = trainer.update(5.0)
+    assert model is not None
+    uncertain = UncertainModel(with_uncertainty(model, trainer.samples()))
+    assert uncertain.noise is not None

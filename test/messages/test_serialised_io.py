@@ -250,7 +250,8 @@ def test_replay_publishes_what_the_per_message_path_computes(tmp_path: Path):
     expected = [estimator.estimate(s) for s in _one_by_one(   # air_velocity too: turbulence
         sampler, [(t, m) for t, _, m in read_messages(bag, topics=KINDS_ALL)], False)]
     imu_stamps = {t_ns for _, t_ns, _ in read_messages(bag, topics=['imu'])}
-    written: dict[str, list] = {'coefficients': [], 'derivatives': [], 'estimate_status': []}
+    written: dict[str, list] = {'coefficients': [], 'derivatives': [], 'coefficients_std': [],
+                                'derivatives_std': [], 'estimate_status': []}
     for topic, t_ns, msg in read_messages(out):
         written[topic].append((t_ns, msg))
     assert len(written['estimate_status']) == len(expected) > 2000

@@ -33,6 +33,7 @@ from aero_sysid.identification.checkpoint import (
     model_to_bytes,
     save_model,
 )
+from aero_sysid.identification.uncertainty import METADATA_KEY, NoiseModel, UncertainModel
 from aero_sysid.messages.arrays import decode, encode
 from aero_sysid.messages.bagio import BagWriter, read_messages
 from aero_sysid.messages.sample_arrays import sample_array, sample_from_array
@@ -50,6 +51,7 @@ from aero_sysid.parameters import (
 )
 from aero_sysid.sampling.sampler import CoefficientSampler, sample_bag, SamplerConfig
 from aero_sysid.sampling.samples import SampleSet
+from aero_sysid.sampling.vehicle import SensorGeometry
 
 from flight_messages import AnalyticFlight
 from model_factories import fitted_model
@@ -60,7 +62,8 @@ pytestmark = pytest.mark.ros
 PERIODS = {'imu': 0.01, 'odom': 0.01, 'controls': 0.01, 'thrust': 0.01}   # 100 Hz
 DURATION = 3.0
 PARAMS = REPO / 'config' / 'rpv.yaml'
-OUTPUTS = ('coefficients', 'derivatives', 'estimate_status')
+OUTPUTS = ('coefficients', 'derivatives', 'coefficients_std', 'derivatives_std',
+           'estimate_status')
 
 
 @pytest.fixture(scope='module')
@@ -73,7 +76,12 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
             writer.write(kind, t_ns, msg)
     samples = sample_bag(bag, load_vehicle(PARAMS), SamplerConfig(with_coefficients=False))
     model = root / 'model.pt'
-    save_model(fitted_model(samples.input_names, ('CL', 'CD', 'Cm'), samples.inputs), model)
+    fitted = fitted_model(samples.input_names, ('CL', 'CD', 'Cm'), samples.inputs)
+    # A small noise model, so the σ topics carry numbers (and no derivative is flagged).
+    n_in, n_out = len(samples.input_names), 3
+    noise = NoiseModel(np.broadcast_to(1e-8 * np.eye(n_in + 1), (n_out, n_in + 1, n_in + 1)),
+                       np.full(n_out, 1e-3), np.zeros((n_out, n_in)), len(samples))
+    save_model(fitted.with_metadata(**{METADATA_KEY: noise.to_dict()}), model)
     replayed = root / 'replayed'
     result = subprocess.run([BIN / 'aero-sysid', 'replay', bag, '--vehicle', PARAMS, '--model',
                              model, '--out', replayed], capture_output=True, text=True, timeout=60)
@@ -87,6 +95,7 @@ class _Collector:
     def __init__(self, probe: GraphProbe) -> None:
         self.received: dict[str, list] = {t: [] for t in OUTPUTS}
         types = {'coefficients': Float64MultiArray, 'derivatives': Float64MultiArray,
+                 'coefficients_std': Float64MultiArray, 'derivatives_std': Float64MultiArray,
                  'estimate_status': DiagnosticStatus}
         self._subs = [probe.node.create_subscription(
             types[t], t, self.received[t].append, QoSProfile(depth=1000)) for t in OUTPUTS]
@@ -135,14 +144,17 @@ def test_estimator_from_a_model_file_matches_replay(flight, tmp_path):
     assert code == 0, err
     assert 'model version 1 from' in err
 
-    got = collector.received
-    assert [len(got[t]) for t in OUTPUTS] == [expected] * 3
+    got = dict(collector.received)
+    # Once the bag has ended the sources go silent: a STALE status (1 s later) may come before
+    # the node stops. It reports that silence correctly and has no counterpart in the replay.
+    got['estimate_status'] = [s for s in got['estimate_status'] if s.level != b'\x03']
+    assert [len(got[t]) for t in OUTPUTS] == [expected] * len(OUTPUTS)
     want = {t: [m for topic, _, m in replayed if topic == t] for t in OUTPUTS}
     for live, offline in zip(got['estimate_status'], want['estimate_status']):
         assert {kv.key: kv.value for kv in live.values} == \
             {kv.key: kv.value for kv in offline.values}
         assert live.level == bytes([offline.level]) and live.message == offline.message == 'ok'
-    for topic in ('coefficients', 'derivatives'):
+    for topic in OUTPUTS[:-1]:
         for live, offline in zip(got[topic], want[topic]):
             a, b = decode(live), decode(offline)
             assert (a.rows, a.cols) == (b.rows, b.cols)
@@ -248,19 +260,29 @@ def test_estimator_swaps_models_from_the_topic_and_refuses_a_corrupt_one(flight,
     assert outside and all(s.message.startswith('outside the training envelope') for s in outside)
 
 
-def test_sampler_node_publishes_the_offline_samples(flight, context):
+def _sampler_values() -> dict:
     values = node_values(PARAMS, 'sampler', TRAINING_SAMPLER_SPECS)
     values['sampler.thrust'] = 'require'   # 'auto' would sample the first stamp before thrust
+    return values
+
+
+def _live_samples(flight, context, values: dict, *extra: Parameter) -> SampleSet:
+    """What the sampler node publishes for the flight's bag, with these parameters."""
     overrides = _vehicle_overrides() + [Parameter(k, value=v) for k, v in values.items()]
-    node = SamplerNode(context=context, parameter_overrides=overrides)
+    node = SamplerNode(context=context, parameter_overrides=overrides + list(extra))
     driver = _Driver(context, [node], {'samples': Float64MultiArray})
     try:
         driver.send(list(read_messages(flight['bag'])), 'samples', lag=5)
     finally:
         node.destroy_node()
         driver.node.destroy_node()
-    live = SampleSet.concatenate([sample_from_array(decode(m))
+    return SampleSet.concatenate([sample_from_array(decode(m))
                                   for m in driver.received['samples']])
+
+
+def test_sampler_node_publishes_the_offline_samples(flight, context):
+    values = _sampler_values()
+    live = _live_samples(flight, context, values)
     config = sampler_config_from(values)
     assert config.differentiator == 'centred'
     offline = sample_bag(flight['bag'], load_vehicle(PARAMS), config)
@@ -301,6 +323,10 @@ def test_trainer_publishes_checkpoints_and_resumes(flight, context, tmp_path):
         driver.node.destroy_node()
     saved = load_model(checkpoint)
     assert saved.version >= 1
+    # This flight holds the throttle constant, so no noise model can be fitted (collinear
+    # regressors): the trainer says so once and still publishes the model, with σ = NaN.
+    assert UncertainModel(saved).noise is None
+    assert trainer._health.counts['no_uncertainty'] >= 1
 
     resumed = TrainerNode(context=context, parameter_overrides=overrides + [
         Parameter('resume', value=True)])
@@ -346,3 +372,18 @@ def test_diagnostics_report_no_model_and_no_input(context):
     assert status['estimator: model'].message == 'no model loaded'
     assert status['estimator: input'].level == DiagnosticStatus.STALE
     assert all(s.hardware_id == '/estimator' for s in status.values())
+
+
+def test_the_sampler_node_corrects_an_offset_imu_as_the_offline_sampler_does(flight, context):
+    values = _sampler_values()
+    position = [0.4, -0.05, 0.1]                     # IMU ahead of, right of and above the CG
+    live = _live_samples(flight, context, values, Parameter('vehicle.imu_position',
+                                                            value=position))
+    config = sampler_config_from(values)
+    geometry = SensorGeometry(imu_position=tuple(position))
+    offline = sample_bag(flight['bag'], load_vehicle(PARAMS), config, geometry=geometry)
+    at_cg = sample_bag(flight['bag'], load_vehicle(PARAMS), config)
+    held = (config.window - 1) // 2
+    # The same code on the same numbers: equal to rounding; and the correction is not nothing.
+    assert np.allclose(live.coefficients, offline.coefficients[:-held], rtol=0, atol=1e-12)
+    assert not np.allclose(live.coefficients, at_cg.coefficients[:-held], rtol=0, atol=1e-6)

@@ -21,7 +21,7 @@ from aero_sysid.nodes.estimator_node import EstimatorNode
 from aero_sysid.nodes.parameters import NodeParameters
 from aero_sysid.nodes.sampler_node import SamplerNode
 from aero_sysid.parameters import load_vehicle, ParameterSpec, VEHICLE_SPECS
-from aero_sysid.sampling.samples import DEFAULT_COEFFICIENTS, DEFAULT_INPUTS
+from aero_sysid.sampling.samples import AXES, DEFAULT_COEFFICIENTS, DEFAULT_INPUTS
 
 from model_factories import fitted_model
 from ros_helpers import BIN, REPO
@@ -142,3 +142,17 @@ def test_estimator_model_parameter_loads_or_refuses_naming_it(context, tmp_path)
         assert node._estimator.model.version == 7
     finally:
         node.destroy_node()
+
+
+def test_sampler_axes_chooses_the_node_s_inputs_and_coefficients(context, vehicle_only):
+    overrides = _vehicle_overrides() + [Parameter('sampler.axes', value='lateral')]
+    node = SamplerNode(context=context, parameter_overrides=overrides)
+    try:
+        config = node._input.sampler.config
+        assert (config.inputs, config.coefficients) == AXES['lateral']
+        assert node.describe_parameter('sampler.axes').read_only
+    finally:
+        node.destroy_node()
+    result = _start_up('sampler', '--params-file', str(vehicle_only), '-p',
+                       'sampler.axes:=vertical')
+    assert result.returncode == 1 and 'sampler.axes: must be one of' in result.stderr

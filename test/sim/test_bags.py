@@ -192,7 +192,9 @@ def test_shipped_bag_files_match_the_manifest(bags, manifest):
         for file, digest in entry['files'].items():
             assert sha256(bags / name / file) == digest, f'{name}/{file}'   # the same bytes
     total = sum(f.stat().st_size for f in bags.rglob('*') if f.is_file())
-    assert total <= 10_000_000
+    # 9.5 MB of longitudinal and stall flights plus 7.5 MB of the six lateral-directional ones
+    # (153 s, the 6-DOF identification data); 18 MB keeps a check on any further growth.
+    assert total <= 18_000_000
 
 
 def test_make_bags_regenerates_every_shipped_bag_s_decoded_content(tmp_path, bags, manifest,

@@ -1,0 +1,190 @@
+"""A standard deviation for every coefficient and derivative the model estimates, per sample.
+
+Two parts, added as variances:
+
+- Ensemble spread: the variance over the K members of each coefficient and derivative at the
+  sample (ddof 1; zero for one member). It measures how much the fit itself is undetermined
+  where the members were free to disagree, and vanishes where they all equal OLS (the outputs
+  the OLS guard handed back).
+- Label noise (the Cramér–Rao floor): the model's residuals on its training samples, with their
+  autocorrelation, mapped onto the parameters of the local linear model C = C_0 + Σ C_x x by
+  the coloured-residual covariance of :class:`~aero_sysid.identification.baselines.OlsModel`
+  (Morelli & Klein). For an output the guard handed to OLS this is exactly OLS's Cramér–Rao
+  standard error; for a network output it is the same bound with the network's (smaller)
+  residuals. A derivative's floor is its parameter's variance; a coefficient's is the
+  prediction variance [1, x] Cov [1, x]ᵀ.
+- Errors in variables (derivatives only): noise on the measured inputs biases every slope
+  toward zero, by b = −(X̃ᵀX̃/N)⁻¹ Σ_n β for centred regressors X̃, input-noise covariance Σ_n
+  (diagonal) and slopes β. Σ_n is measured from the samples (:func:`input_noise_variance`) and
+  |b| is added as one more standard deviation. On the shipped noisy flights this bias, not the
+  label noise, is most of the derivative error (Cm_q̂: predicted 0.40, measured 0.42).
+
+The noise model is computed once from the training samples (:func:`with_uncertainty`) and kept
+in the model's metadata under :data:`METADATA_KEY`, so it travels in the checkpoint (inside the
+config, beside the weights' digest). A model without it (an old checkpoint, an on-line model)
+gets σ = NaN: no number is better than one that was not measured.
+"""
+
+from dataclasses import dataclass
+import math
+from typing import Any, Mapping, Optional
+
+import numpy as np
+
+from aero_sysid.identification.baselines import OlsModel
+from aero_sysid.identification.forward_mode import (
+    ForwardModeNetwork,
+    merge_members,
+    stack_members,
+)
+from aero_sysid.identification.model import AeroModel
+from aero_sysid.sampling.samples import SampleSet
+
+METADATA_KEY = 'uncertainty'
+
+
+@dataclass(frozen=True, eq=False)
+class NoiseModel:
+    """The Cramér–Rao floor of one model's estimates.
+
+    ``covariance`` (n_out, 1 + n_in, 1 + n_in): per coefficient, the coloured-residual covariance
+    of the local linear parameters [C_0, C_x...] (bias first, inputs in model order);
+    ``residual_std`` (n_out,): the training residuals' standard deviation; ``slope_bias``
+    (n_out, n_in): the errors-in-variables bias b of each slope; ``n_samples``.
+    """
+
+    covariance: np.ndarray
+    residual_std: np.ndarray
+    slope_bias: np.ndarray
+    n_samples: int
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able form (stored in the model's metadata)."""
+        return {'covariance': self.covariance.tolist(),
+                'residual_std': self.residual_std.tolist(),
+                'slope_bias': self.slope_bias.tolist(), 'n_samples': self.n_samples}
+
+    @classmethod
+    def from_model(cls, model: AeroModel) -> Optional['NoiseModel']:
+        """The noise model ``model``'s metadata holds; None when absent or malformed."""
+        d = model.config.metadata.get(METADATA_KEY)
+        if not isinstance(d, Mapping):
+            return None
+        n_in, n_out = len(model.input_names), len(model.output_names)
+        try:
+            cov = np.asarray(d['covariance'], dtype=float)
+            std = np.asarray(d['residual_std'], dtype=float)
+            bias = np.asarray(d['slope_bias'], dtype=float)
+            count = int(d['n_samples'])
+        except (KeyError, TypeError, ValueError):
+            return None
+        if (cov.shape != (n_out, n_in + 1, n_in + 1) or std.shape != (n_out,)
+                or bias.shape != (n_out, n_in)):
+            return None
+        return cls(cov, std, bias, count)
+
+    def derivative_variance(self) -> np.ndarray:
+        """The floor's variance of every derivative (n_out, n_in): Cramér–Rao plus bias²."""
+        return np.diagonal(self.covariance, axis1=1, axis2=2)[:, 1:] + self.slope_bias ** 2
+
+
+# Lag (samples) of the differences that measure input noise: the sampler's interpolation
+# correlates the noise of neighbouring samples (autocorrelation about 0.7 at lag 1 and 0.2 at
+# lag 2 on the shipped noisy flights), so lag-1 differences see a tenth of it; at lag 2 the
+# estimate is 70-80 % of the true noise variance of alpha, airspeed, elevator and throttle.
+NOISE_LAG = 2
+
+
+def input_noise_variance(inputs: np.ndarray, lag: int = NOISE_LAG) -> np.ndarray:
+    """Noise variance (n_in,) of time-ordered inputs (N, n_in), in the inputs' units squared.
+
+    From the lag-``lag`` second differences x(t + 2L) − 2 x(t + L) + x(t), whose variance is
+    6 σ² for white noise while a smooth signal contributes little; taken robustly (1.4826 ×
+    median absolute deviation) so steps, manoeuvre edges and joins between flights do not count.
+    """
+    x = np.asarray(inputs, dtype=float)
+    if len(x) <= 2 * lag:
+        return np.zeros(x.shape[1])
+    d2 = x[2 * lag:] - 2.0 * x[lag:-lag] + x[:-2 * lag]
+    mad = np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
+    return (1.4826 * mad) ** 2 / 6.0
+
+
+def noise_model(model: AeroModel, samples: SampleSet) -> NoiseModel:
+    """The noise model of ``model`` from its training ``samples`` (time-ordered, sampler rate).
+
+    Rows with a non-finite value are dropped, as training drops them.
+
+    Raises:
+        ValueError: as :meth:`OlsModel.fit` (too few samples, non-finite values, collinear
+            inputs), or the samples are not the model's inputs and coefficients.
+    """
+    s = samples.select(model.input_names, model.output_names)
+    s = s.subset(np.isfinite(s.inputs).all(axis=1) & np.isfinite(s.coefficients).all(axis=1))
+    residuals = s.coefficients - model.predict(s.inputs)
+    fit = OlsModel.fit(SampleSet(s.stamps, s.inputs, residuals, s.input_names,
+                                 s.coefficient_names, s.weights))
+    slopes = OlsModel.fit(s, coloured=False).theta[:, 1:]                # β (n_out, n_in)
+    centred = s.inputs - s.inputs.mean(axis=0)
+    spread = centred.T @ centred / len(s)                                 # X̃ᵀX̃/N
+    bias = -np.linalg.solve(spread, input_noise_variance(s.inputs)[:, None] * slopes.T).T
+    return NoiseModel(fit.covariance, fit.residual_std, bias, len(s))
+
+
+def with_uncertainty(model: AeroModel, samples: SampleSet) -> AeroModel:
+    """``model`` with the noise model of its training ``samples`` in its metadata."""
+    return model.with_metadata(**{METADATA_KEY: noise_model(model, samples).to_dict()})
+
+
+class UncertainModel:
+    """Per-sample mean and standard deviation of a model's coefficients and derivatives.
+
+    The members are evaluated on their own (one ForwardModeNetwork per member for batches, whose
+    arithmetic sums to the merged network's; one stacked network for a single sample, which
+    costs about what the merged one does); the mean is the members' mean, the model's estimate
+    to rounding. Without a noise model every σ is NaN (see the module docstring).
+    """
+
+    def __init__(self, model: AeroModel) -> None:
+        self.model = model
+        self.noise = NoiseModel.from_model(model)
+        members = model.member_layers()
+        self._k = len(members)
+        self._n_out = len(model.output_names)
+        self._stacked = ForwardModeNetwork(stack_members(members))
+        self._members = [ForwardModeNetwork(merge_members([m])) for m in members]
+        if self.noise is None:
+            self._floor_j = np.full((self._n_out, len(model.input_names)), math.nan)
+            self._cov = np.full((self._n_out,) + (len(model.input_names) + 1,) * 2, math.nan)
+        else:
+            self._floor_j = self.noise.derivative_variance()
+            self._cov = self.noise.covariance
+        self._ddof = 1 if self._k > 1 else 0
+        # The single-sample statistics as small matrix products over the stacked rows (member
+        # m's output o is row m·n_out + o), which cost less than numpy's mean and var calls:
+        # mean = M y, deviations D y = y − Mᵀ-tiled mean, variance V (D y)² with V = M K/(K−1).
+        k, n_out = self._k, self._n_out
+        self._mean = np.tile(np.eye(n_out), (1, k)) / k                      # (n_out, K·n_out)
+        self._dev = np.eye(k * n_out) - np.tile(self._mean, (k, 1))         # (K·n_out, K·n_out)
+        self._var = self._mean * (k / (k - 1) if k > 1 else 0.0)
+
+    def evaluate_one(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                   np.ndarray]:
+        """Mean (n_out,), Jacobian (n_out, n_in) and their σ at one input x (n_in,)."""
+        y, jac = self._stacked.evaluate_one(x)
+        dy, dj = self._dev @ y, self._dev @ jac
+        xt = np.concatenate(([1.0], x))
+        floor_y = (self._cov @ xt) @ xt
+        return (self._mean @ y, self._mean @ jac, np.sqrt(self._var @ (dy * dy) + floor_y),
+                np.sqrt(self._var @ (dj * dj) + self._floor_j))
+
+    def evaluate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Means (N, n_out), Jacobians (N, n_out, n_in) and their σ at inputs x (N, n_in)."""
+        outs = [m.evaluate(x) for m in self._members]
+        y = np.stack([o[0] for o in outs])                                   # (K, N, n_out)
+        jac = np.stack([o[1] for o in outs])                                 # (K, N, n_out, n_in)
+        xt = np.column_stack([np.ones(len(x)), x])                           # (N, 1 + n_in)
+        floor_y = np.einsum('np,opq,nq->no', xt, self._cov, xt)
+        return (y.mean(axis=0), jac.mean(axis=0),
+                np.sqrt(y.var(axis=0, ddof=self._ddof) + floor_y),
+                np.sqrt(jac.var(axis=0, ddof=self._ddof) + self._floor_j))

@@ -1,0 +1,126 @@
+"""Uncertainty calibration: do the ±1.645σ intervals of the estimates hold the truth.
+
+For each variant the network is trained on ``baseline_<variant>`` with the RPV study's
+settings (:mod:`aero_sysid.studies.rpv_study`, an ensemble of :data:`MEMBERS`), given the noise
+model of its training samples (:func:`~aero_sysid.identification.uncertainty.with_uncertainty`)
+and evaluated, as the estimator evaluates it, at the measured inputs of every sample of
+``validation_<variant>``. Against the study's reference derivative (α̇ eliminated) on the
+linear-region samples (true α below the lift-curve break) each assessed derivative gets:
+
+- ``coverage``: the fraction of samples whose nominal 90 % interval (±1.645σ) holds the truth;
+- ``sharpness``: the median half-width 1.645σ over the median absolute error (≤ 4: the
+  interval is not calibrated by being uselessly wide).
+
+The turbulent variant's reference is approximate (see the RPV study): its Cm errors have a
+floor from gust-driven α̇ that no α̇-free model, and no σ of one, can see.
+"""
+
+from dataclasses import dataclass, replace
+import math
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+
+from aero_sysid.identification.uncertainty import UncertainModel, with_uncertainty
+from aero_sysid.sampling.samples import SampleSet
+from aero_sysid.sampling.vehicle import Vehicle
+from aero_sysid.studies.rpv_study import (
+    ASSESSED,
+    fit_methods,
+    key,
+    LINEAR_ALPHA,
+    load_flight,
+    Progress,
+    QUICK,
+    StudyConfig,
+)
+
+Z90 = 1.6448536269514722        # two-sided 90 % normal quantile
+MEMBERS = 3
+# The study's quick fit (600 epochs, 25 Hz) with an ensemble, so the member spread is measured.
+CONFIG = replace(QUICK, training=replace(QUICK.training, ensemble=MEMBERS))
+
+
+@dataclass(frozen=True)
+class DerivativeCalibration:
+    """One derivative on one validation flight (linear-region samples).
+
+    ``coverage``: fraction of samples with |error| <= 1.645σ; ``median_std`` σ and
+    ``median_error`` |estimate − truth| (the derivative's units); ``sharpness``: 1.645 ×
+    median σ / median |error|; ``estimate`` and ``truth``: medians over the samples.
+    """
+
+    name: str
+    coverage: float
+    median_std: float
+    median_error: float
+    estimate: float
+    truth: float
+
+    @property
+    def sharpness(self) -> float:
+        """Median half-width of the 90 % interval over the median absolute error."""
+        return Z90 * self.median_std / self.median_error if self.median_error > 0 else math.inf
+
+
+@dataclass(frozen=True)
+class CalibrationResult:
+    """One variant: the training and validation flights and every assessed derivative."""
+
+    variant: str
+    training: str
+    validation: str
+    n_samples: int
+    derivatives: tuple[DerivativeCalibration, ...]
+
+
+def calibrate(training: Sequence['str | Path'], validation: 'str | Path', vehicle: Vehicle,
+              config: StudyConfig = CONFIG, *, variant: str = '',
+              progress: Optional[Progress] = None,
+              pairs: Sequence[tuple[str, str]] = ASSESSED) -> CalibrationResult:
+    """Train on the ``training`` bags, score the σ of ``pairs`` on the ``validation`` bag.
+
+    Raises:
+        BagError: a bag is missing or unreadable, or has no truth topics.
+    """
+    flights = [load_flight(p, vehicle, config.sampler, pairs=pairs) for p in training]
+    check = load_flight(validation, vehicle, config.sampler, pairs=pairs)
+    fit = fit_methods(flights, config, progress=progress, label=variant or 'calibration')
+    # The noise model from every training sample, at the sampler's rate (its input-noise
+    # differences are tuned to it).
+    model = with_uncertainty(fit.network, SampleSet.concatenate([f.samples for f in flights]))
+    _, jac, _, jac_std = UncertainModel(model).evaluate(check.samples.inputs)
+    linear = check.alpha < LINEAR_ALPHA
+    out = []
+    for c, n in pairs:
+        o, i = model.output_names.index(c), model.input_names.index(n)
+        truth = check.reference[key(c, n)][linear]
+        value, std = jac[linear, o, i], jac_std[linear, o, i]
+        error = np.abs(value - truth)
+        out.append(DerivativeCalibration(
+            f'{c}/{n}', float(np.mean(error <= Z90 * std)), float(np.median(std)),
+            float(np.median(error)), float(np.median(value)), float(np.median(truth))))
+    return CalibrationResult(variant, ', '.join(f.name for f in flights), check.name,
+                             int(linear.sum()), tuple(out))
+
+
+def run_variant(bags: 'str | Path', variant: str, vehicle: Vehicle,
+                config: StudyConfig = CONFIG, *,
+                progress: Optional[Progress] = None) -> CalibrationResult:
+    """Train on ``baseline_<variant>``, score on ``validation_<variant>`` (both in ``bags``)."""
+    bags = Path(bags)
+    return calibrate([bags / f'baseline_{variant}'], bags / f'validation_{variant}', vehicle,
+                     config, variant=variant, progress=progress)
+
+
+def format_table(results: Sequence[CalibrationResult]) -> str:
+    """The calibration as a Markdown table: one row per variant and derivative."""
+    lines = ['| variant | derivative | truth | estimate | median σ | coverage of ±1.645σ '
+             '(target 0.80-0.98) | half-width / median error (target ≤ 4) |',
+             '|---|---|---|---|---|---|---|']
+    for r in results:
+        for d in r.derivatives:
+            lines.append(f'| {r.variant} | {d.name} | {d.truth:.4g} | {d.estimate:.4g} | '
+                         f'{d.median_std:.3g} | {d.coverage:.3f} | {d.sharpness:.2f} |')
+    return '\n'.join(lines)
