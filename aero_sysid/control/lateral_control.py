@@ -51,6 +51,7 @@ import numpy as np
 from aero_sysid.control.pitch_control import (
     Actuator,
     BLENDING,
+    check_settings,
     DesignError,
     FALLBACK,
     SCHEDULED,
@@ -363,19 +364,11 @@ class LateralControlConfig:
                     'max_increment': self.max_increment}
         at_least_zero = {'gain_limit.k_p': self.gain_limit.k_p,
                          'gain_limit.k_r': self.gain_limit.k_r, 'blend_time': self.blend_time}
-        for name, value in {**positive, **at_least_zero}.items():
-            if not (isinstance(value, (int, float)) and math.isfinite(value)):
-                raise ConfigError(f'{name} must be a finite number, got {value!r}')
-            if value < 0.0 or (name in positive and value == 0.0):
-                raise ConfigError(f'{name} must be {"> 0" if name in positive else ">= 0"}, '
-                                  f'got {value!r}')
+        check_settings(positive, at_least_zero,
+                       (('k_p', self.fallback.k_p, self.gain_limit.k_p),
+                        ('k_r', self.fallback.k_r, self.gain_limit.k_r)))
         if not self.dutch_roll_damping < 1.0:
             raise ConfigError(f'dutch_roll_damping must be < 1, got {self.dutch_roll_damping!r}')
-        for name, value, limit in (('k_p', self.fallback.k_p, self.gain_limit.k_p),
-                                   ('k_r', self.fallback.k_r, self.gain_limit.k_r)):
-            if not (math.isfinite(value) and abs(value) <= limit):
-                raise ConfigError(f'fallback.{name} must be within ±gain_limit.{name} = '
-                                  f'{limit:g}, got {value!r}')
 
 
 @dataclass(frozen=True)

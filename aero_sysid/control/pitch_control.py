@@ -48,7 +48,7 @@ once they recover.
 
 from dataclasses import dataclass
 import math
-from typing import Optional, Sequence
+from typing import Any, Mapping, Optional, Sequence
 
 import numpy as np
 
@@ -327,17 +327,31 @@ class PitchControlConfig:
                     'max_increment': self.max_increment}
         at_least_zero = {'gain_limit.k_alpha': self.gain_limit.k_alpha,
                          'gain_limit.k_q': self.gain_limit.k_q, 'blend_time': self.blend_time}
-        for name, value in {**positive, **at_least_zero}.items():
-            if not (isinstance(value, (int, float)) and math.isfinite(value)):
-                raise ConfigError(f'{name} must be a finite number, got {value!r}')
-            if value < 0.0 or (name in positive and value == 0.0):
-                raise ConfigError(f'{name} must be {"> 0" if name in positive else ">= 0"}, '
-                                  f'got {value!r}')
-        for name, value, limit in (('k_alpha', self.fallback.k_alpha, self.gain_limit.k_alpha),
-                                   ('k_q', self.fallback.k_q, self.gain_limit.k_q)):
-            if not (math.isfinite(value) and abs(value) <= limit):
-                raise ConfigError(f'fallback.{name} must be within ±gain_limit.{name} = '
-                                  f'{limit:g}, got {value!r}')
+        check_settings(positive, at_least_zero,
+                       (('k_alpha', self.fallback.k_alpha, self.gain_limit.k_alpha),
+                        ('k_q', self.fallback.k_q, self.gain_limit.k_q)))
+
+
+def check_settings(positive: Mapping[str, Any], at_least_zero: Mapping[str, Any],
+                   fallbacks: Sequence[tuple[str, float, float]]) -> None:
+    """Refuse a controller setting that is out of its range, by name.
+
+    A setting must be a finite number, > 0 in ``positive`` and >= 0 in ``at_least_zero``; each
+    ``(gain, fallback value, gain limit)`` of ``fallbacks`` must lie within ±limit.
+
+    Raises:
+        ConfigError: naming the first setting refused.
+    """
+    for name, value in {**positive, **at_least_zero}.items():
+        if not (isinstance(value, (int, float)) and math.isfinite(value)):
+            raise ConfigError(f'{name} must be a finite number, got {value!r}')
+        if value < 0.0 or (name in positive and value == 0.0):
+            raise ConfigError(f'{name} must be {"> 0" if name in positive else ">= 0"}, '
+                              f'got {value!r}')
+    for name, value, limit in fallbacks:
+        if not (math.isfinite(value) and abs(value) <= limit):
+            raise ConfigError(f'fallback.{name} must be within ±gain_limit.{name} = '
+                              f'{limit:g}, got {value!r}')
 
 
 @dataclass(frozen=True)

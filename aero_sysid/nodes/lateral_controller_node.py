@@ -15,42 +15,22 @@ commands. Gains, mode (scheduled / blending / fallback) and the reason for a fal
 LateralController`'s; derivatives and statuses are paired as in the pitch controller node.
 """
 
-from collections import Counter
-import math
 from typing import Any, Mapping, Optional
-
-from diagnostic_msgs.msg import DiagnosticStatus
-from nav_msgs.msg import Odometry
-from rclpy.node import Node
-from rclpy.time import Time
-from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
 
 from aero_sysid.control.lateral_control import (
     LateralControlConfig,
     LateralController,
     LateralGains,
 )
-from aero_sysid.control.pitch_control import Actuator, SCHEDULED
-from aero_sysid.errors import InvalidMessage
-from aero_sysid.health import Health, OK, Rates, Status, summarise, WARN
-from aero_sysid.messages.arrays import decode, LabelledArray
-from aero_sysid.nodes.diagnostics import DiagnosticsPublisher
-from aero_sysid.nodes.parameters import NodeParameters
-from aero_sysid.nodes.qos import OUTPUT_QOS, STATE_QOS
+from aero_sysid.control.pitch_control import Actuator
+from aero_sysid.nodes.derivative_consumer import DerivativeConsumerNode
 from aero_sysid.nodes.startup import run_node
-from aero_sysid.nodes.state_input import StateInput
 from aero_sysid.parameters import (
-    geometry_from,
-    GEOMETRY_SPECS,
     ParameterSpec,
-    vehicle_from,
-    VEHICLE_SPECS,
 )
 from aero_sysid.sampling.sampler import SamplerConfig
 from aero_sysid.sampling.samples import Sample
 
-STALE_AFTER_S = 1.0
 SURFACES = ('aileron', 'rudder')
 # What the controller reads from each state sample; no differentiation, so no delay.
 SAMPLER_CONFIG = SamplerConfig(inputs=('alpha', 'p_hat', 'r_hat', 'airspeed'),
@@ -116,140 +96,31 @@ def lateral_config_from(values: Mapping[str, Any]) -> LateralControlConfig:
         max_increment=values['max_increment'], max_relative_std=values['max_relative_std'])
 
 
-class LateralControllerNode(Node):
+class LateralControllerNode(DerivativeConsumerNode):
     """Aileron and rudder commands from the live derivatives (see the module doc)."""
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__('lateral_controller', **kwargs)
-        self._params = NodeParameters(self, VEHICLE_SPECS + GEOMETRY_SPECS + LATERAL_SPECS,
-                                      checks=(vehicle_from, geometry_from, lateral_config_from),
-                                      on_change=self._on_parameters)
-        values = self._params.values()
-        self._vehicle = vehicle_from(values)
-        self._controller = LateralController(self._vehicle, lateral_config_from(values))
-        self._use_status = bool(values['use_estimate_status'])
-        self._health = Health()
-        self._rates = Rates()
-        self._counts: Counter[str] = Counter()
-        self._latest: Optional[LabelledArray] = None   # the latest derivatives received
-        self._latest_std: Optional[LabelledArray] = None   # and their standard deviations
-        self._stamp: Optional[float] = None            # s, latest state sample
-        self._altitude = 0.0                           # m, latest odometry
-        self._pub = self.create_publisher(JointState, 'lateral_command', OUTPUT_QOS)
-        # Created before the status subscription: when both are ready, derivatives go first.
-        self._derivatives_sub = self.create_subscription(
-            Float64MultiArray, 'derivatives', self._on_derivatives, OUTPUT_QOS)
-        self._std_sub = self.create_subscription(
-            Float64MultiArray, 'derivatives_std', self._on_std, OUTPUT_QOS)
-        if self._use_status:
-            self._status_sub = self.create_subscription(
-                DiagnosticStatus, 'estimate_status', self._on_status, OUTPUT_QOS)
-        self._odom_sub = self.create_subscription(Odometry, 'odom', self._on_odom, STATE_QOS)
-        self._input = StateInput(self, self._vehicle, SAMPLER_CONFIG, self._on_samples,
-                                 self._health, geometry=geometry_from(values))
-        self._diagnostics = DiagnosticsPublisher(self, self._statuses)
-
-    @property
-    def controller(self) -> LateralController:
-        """The core controller this node drives (its status, config and latest derivatives)."""
-        return self._controller
-
-    # --- derivatives -------------------------------------------------------------------------
-
-    def _on_derivatives(self, msg: Float64MultiArray) -> None:
-        self._counts['derivatives'] += 1
-        try:
-            self._latest = decode(msg)
-        except InvalidMessage as exc:
-            self._latest = None
-            self._warn(f'bad_derivatives_{exc.reason}', f'derivatives: {exc.detail}')
-            if not self._use_status:
-                self._controller.update_derivatives(None, self._stamp or 0.0, False,
-                                                    f'bad derivatives message ({exc})')
-            return
-        if not self._use_status:
-            self._controller.update_derivatives(self._latest, self._stamp or 0.0, True,
-                                                std=self._latest_std)
-
-    def _on_std(self, msg: Float64MultiArray) -> None:
-        try:
-            self._latest_std = decode(msg)
-        except InvalidMessage as exc:
-            self._latest_std = None
-            self._warn(f'bad_derivatives_std_{exc.reason}', f'derivatives_std: {exc.detail}')
-
-    def _on_status(self, msg: DiagnosticStatus) -> None:
-        values = {kv.key: kv.value for kv in msg.values}
-        try:
-            stamp = float(values['stamp'])
-        except (KeyError, ValueError):
-            self._warn('bad_status', f'estimate_status without a stamp: {values}')
-            return
-        valid = values.get('valid') == 'true' and msg.level == DiagnosticStatus.OK
-        reason = msg.message if not valid else ''
-        if self._latest is None and valid:
-            valid, reason = False, 'no derivatives received for this estimate'
-        self._controller.update_derivatives(self._latest, stamp, valid, reason,
-                                            std=self._latest_std)
-
-    # --- state, commands ---------------------------------------------------------------------
-
-    def _on_odom(self, msg: Odometry) -> None:
-        self._altitude = float(msg.pose.pose.position.z)
+        super().__init__('lateral_controller', LATERAL_SPECS, lateral_config_from,
+                         LateralController, SAMPLER_CONFIG, 'lateral_command', **kwargs)
 
     def _on_samples(self, samples: list[Sample]) -> None:
-        density = float(self._vehicle.density(self._altitude))
+        density = self._density()
         for sample in samples:
             alpha, p_hat, r_hat, airspeed = (float(v) for v in sample.inputs)
             to_rate = 2.0 * airspeed / self._vehicle.span      # rad/s per unit p_hat, r_hat
             increments = self._controller.command(sample.stamp, p_hat * to_rate,
                                                   r_hat * to_rate, airspeed, density, alpha)
-            self._stamp = sample.stamp
-            position = [increments[s] for s in SURFACES]
-            if not all(math.isfinite(v) for v in position):    # never a NaN command
-                self._warn('non_finite_command', f'at {sample.stamp:.3f} s: not published')
-                continue
-            msg = JointState(name=list(SURFACES), position=position)
-            msg.header.stamp = Time(nanoseconds=int(round(sample.stamp * 1e9))).to_msg()
-            self._pub.publish(msg)
-            self._counts['commands'] += 1
-            self._counts[f'mode_{self._controller.status.mode}'] += 1
+            self._publish_command(sample.stamp, SURFACES, [increments[s] for s in SURFACES])
 
-    # --- parameters, health ------------------------------------------------------------------
+    def _gain_values(self, status: Any) -> dict[str, str]:
+        s = status
+        return {'k_p': f'{s.gains.k_p:.5f}', 'k_r': f'{s.gains.k_r:.5f}',
+                'scheduled k_p': '-' if s.scheduled is None else f'{s.scheduled.k_p:.5f}',
+                'scheduled k_r': '-' if s.scheduled is None else f'{s.scheduled.k_r:.5f}'}
 
-    def _on_parameters(self, names: set[str]) -> None:
-        self._controller.reconfigure(lateral_config_from(self._params.values()))
-        self.get_logger().info(f'lateral controller parameters changed: '
-                               f'{", ".join(sorted(names))}')
-
-    def _warn(self, reason: str, detail: str) -> None:
-        warning = self._health.count(reason, detail)
-        if warning:
-            self.get_logger().warning(warning)
-
-    def _statuses(self) -> list[Status]:
-        statuses = summarise(
-            self.get_name(), counters=self._health.counts,
-            new_faults=self._health.new_since_last_report(),
-            rates=self._rates.update({**self._input.traffic, **self._counts}),
-            input_age_s=self._input.input_age(), stale_after_s=STALE_AFTER_S)
-        s = self._controller.status
-        cfg = self._controller.config
-        values = {
-            'mode': s.mode, 'reason': s.reason or '-',
-            'k_p': f'{s.gains.k_p:.5f}', 'k_r': f'{s.gains.k_r:.5f}',
-            'scheduled k_p': '-' if s.scheduled is None else f'{s.scheduled.k_p:.5f}',
-            'scheduled k_r': '-' if s.scheduled is None else f'{s.scheduled.k_r:.5f}',
-            'blend': f'{s.blend:.3f}', 'saturated': str(s.saturated).lower(),
-            'derivative age (s)': '-' if s.derivative_age is None else f'{s.derivative_age:.3f}',
-            'target': f'roll {cfg.roll_time_constant:g} s, Dutch roll damping '
-                      f'{cfg.dutch_roll_damping:g}',
-        }
-        level = OK if s.mode == SCHEDULED and not s.saturated else WARN
-        message = s.mode + (f': {s.reason}' if s.reason else '') + (
-            ' (gain limit reached)' if s.saturated else '')
-        return statuses + self._input.statuses(self.get_name()) + [
-            Status(f'{self.get_name()}: control', level, message, values)]
+    def _target_text(self, config: Any) -> str:
+        return (f'roll {config.roll_time_constant:g} s, Dutch roll damping '
+                f'{config.dutch_roll_damping:g}')
 
 
 def main(args: Optional[list[str]] = None) -> int:
