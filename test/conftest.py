@@ -33,6 +33,27 @@ def vehicle_file() -> Path:
     return REPO / 'config' / 'rpv.yaml'
 
 
+
+@pytest.fixture(scope='session')
+def vehicle(vehicle_file: Path):
+    """The shipped RPV's vehicle constants."""
+    from aero_sysid.parameters import load_vehicle
+
+    return load_vehicle(vehicle_file)
+
+
+@pytest.fixture(scope='session')
+def bags() -> Path:
+    """The shipped bags folder; a bag its manifest lists but missing fails (they ship)."""
+    import json
+
+    path = REPO / 'bags'
+    names = json.loads((path / 'MANIFEST.json').read_text())['bags']
+    missing = [n for n in names if not (path / n / 'metadata.yaml').exists()]
+    if missing:
+        pytest.fail(f'shipped bags missing: {", ".join(missing)} (aero-sysid make-bags)')
+    return path
+
 @pytest.fixture
 def context():
     """A private rclpy context for in-process node tests, shut down afterwards."""

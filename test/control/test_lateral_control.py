@@ -30,7 +30,6 @@ from aero_sysid.control.lateral_control import (
 from aero_sysid.control.pitch_control import DesignError
 from aero_sysid.errors import ConfigError
 from aero_sysid.messages.arrays import LabelledArray
-from aero_sysid.parameters import load_vehicle
 from aero_sysid.sim.aerodynamics import COEFFICIENT_NAMES, INPUT_NAMES, RpvAerodynamics
 from aero_sysid.sim.aircraft import Aircraft
 from aero_sysid.sim.trim import linearise, trim
@@ -47,11 +46,6 @@ REPO = Path(__file__).resolve().parents[2]
 LATERAL_NOISY = REPO / 'bags' / 'lateral_noisy'
 AIRSPEED, ALTITUDE = 23.0, 150.0
 TAU, ZETA = TARGET.roll_time_constant, TARGET.dutch_roll_damping
-
-
-@pytest.fixture(scope='module')
-def vehicle():
-    return load_vehicle(REPO / 'config' / 'rpv.yaml')
 
 
 @pytest.fixture(scope='module')

@@ -48,7 +48,6 @@ from aero_sysid.nodes.controller_node import ControllerNode, SAMPLER_CONFIG
 from aero_sysid.nodes.message_types import rclpy_types, to_rclpy
 from aero_sysid.nodes.qos import OUTPUT_QOS
 from aero_sysid.parameters import (
-    load_vehicle,
     node_values,
     sampler_config_from,
     SAMPLER_SPECS,
@@ -84,11 +83,6 @@ RATE = 50.0                              # Hz, controller rate in the simulator
 TARGETS = [(10.0, 0.9), (6.0, 0.9)]
 DOUBLET = ['trim:duration=1.5', 'doublet:amplitude=0.03,pulse=0.3,delay=0,settle=3']
 FREE = (2.3, 2.0)                        # s: the free response after the doublet (ends 2.2 s)
-
-
-@pytest.fixture(scope='module')
-def vehicle():
-    return load_vehicle(PARAMS)
 
 
 @pytest.fixture(scope='module')

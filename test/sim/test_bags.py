@@ -11,7 +11,6 @@ from aero_sysid import cli
 from aero_sysid.commands.make_bags import bag_differences, BAG_RTOL, sha256
 from aero_sysid.messages.arrays import decode
 from aero_sysid.messages.bagio import bag_topics, open_bag, read_messages, TYPESTORE
-from aero_sysid.parameters import load_vehicle
 from aero_sysid.sampling.atmosphere import isa_density
 from aero_sysid.sim.aerodynamics import COEFFICIENT_NAMES, INPUT_NAMES
 from aero_sysid.sim.bag_export import START_TIME_NS, write_bag
@@ -27,18 +26,8 @@ FLU = np.array([1.0, -1.0, -1.0])   # base_link FLU ↔ aerospace FRD
 
 
 @pytest.fixture(scope='module')
-def bags(repo_root):
-    return repo_root / 'bags'
-
-
-@pytest.fixture(scope='module')
 def manifest(bags):
     return json.loads((bags / 'MANIFEST.json').read_text())
-
-
-@pytest.fixture(scope='module')
-def vehicle(vehicle_file):
-    return load_vehicle(vehicle_file)
 
 
 def _kinematic_coefficients(path, vehicle):

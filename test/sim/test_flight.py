@@ -7,7 +7,6 @@ import pytest
 
 from aero_sysid.errors import ConfigError
 from aero_sysid.messages import frames
-from aero_sysid.parameters import load_vehicle
 from aero_sysid.sampling.atmosphere import GRAVITY
 from aero_sysid.sim import excitation
 from aero_sysid.sim.aircraft import Aircraft
@@ -15,11 +14,6 @@ from aero_sysid.sim.flight import simulate, STEP
 from aero_sysid.sim.sensors import noise_levels
 from aero_sysid.sim.trim import linearise, trim
 from aero_sysid.sim.turbulence import DrydenTurbulence
-
-
-@pytest.fixture(scope='module')
-def vehicle(vehicle_file):
-    return load_vehicle(vehicle_file)
 
 
 @pytest.fixture(scope='module')

@@ -14,14 +14,6 @@ from aero_sysid.parameters import load_vehicle
 from aero_sysid.studies.calibration import format_table, run_variant
 
 
-@pytest.fixture(scope='module')
-def bags(repo_root):
-    path = repo_root / 'bags'
-    if not (path / 'baseline_noisy' / 'metadata.yaml').exists():
-        pytest.fail('shipped bags missing (aero-sysid make-bags)')
-    return path
-
-
 def test_noisy_flight_intervals_hold_the_truth_and_are_sharp(bags, vehicle_file):
     result = run_variant(bags, 'noisy', load_vehicle(vehicle_file))
     assert [d.name for d in result.derivatives] == [

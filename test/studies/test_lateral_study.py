@@ -16,7 +16,6 @@ import pytest
 from aero_sysid import cli
 from aero_sysid.errors import ConfigError
 from aero_sysid.identification.baselines import OlsModel
-from aero_sysid.parameters import load_vehicle
 from aero_sysid.sim.aerodynamics import RpvAerodynamics
 from aero_sysid.studies.lateral_study import (
     ASSESSED,
@@ -29,19 +28,6 @@ from aero_sysid.studies.lateral_study import (
     TARGETED,
 )
 from aero_sysid.studies.rpv_study import key, load_flight, QUICK, VARIANTS
-
-
-@pytest.fixture(scope='module')
-def vehicle(vehicle_file):
-    return load_vehicle(vehicle_file)
-
-
-@pytest.fixture(scope='module')
-def bags(repo_root):
-    path = repo_root / 'bags'
-    if not (path / 'lateral_clean' / 'metadata.yaml').exists():
-        pytest.fail('shipped lateral bags missing (aero-sysid make-bags)')
-    return path
 
 
 def test_the_reference_is_the_model_constant_and_ols_recovers_it_on_clean_data(bags, vehicle):

@@ -17,7 +17,6 @@ import pytest
 
 from aero_sysid.errors import ConfigError
 from aero_sysid.identification.baselines import OlsModel
-from aero_sysid.parameters import load_vehicle
 from aero_sysid.sim.aerodynamics import COEFFICIENT_NAMES, INPUT_NAMES, RpvAerodynamics
 from aero_sysid.studies.rpv_study import (
     ASSESSED,
@@ -35,19 +34,6 @@ from aero_sysid.studies.rpv_study import (
     VARIANTS,
 )
 from aero_sysid.studies.truth import TruthSeries
-
-
-@pytest.fixture(scope='module')
-def vehicle(vehicle_file):
-    return load_vehicle(vehicle_file)
-
-
-@pytest.fixture(scope='module')
-def bags(repo_root):
-    path = repo_root / 'bags'
-    if not (path / 'baseline_clean' / 'metadata.yaml').exists():
-        pytest.fail('shipped bags missing (aero-sysid make-bags)')
-    return path
 
 
 @pytest.fixture(scope='module')
