@@ -50,11 +50,10 @@ import numpy as np
 
 from aero_sysid.control.pitch_control import (
     Actuator,
-    BLENDING,
     check_settings,
     DesignError,
     FALLBACK,
-    SCHEDULED,
+    step_gains,
     uncertain_derivatives,
 )
 from aero_sysid.errors import ConfigError
@@ -443,19 +442,9 @@ class LateralController:
         self._r_ref += -math.expm1(-dt / cfg.yaw_washout) * (r - self._r_ref)
         age = None if self._derivatives is None else t - self._derivatives[1]
         scheduled, saturated, reason = self._schedule(age, airspeed, density, alpha)
-        if scheduled is None:
-            self._blend = 0.0
-            target = cfg.fallback.as_array()
-        else:
-            self._blend = (1.0 if cfg.blend_time == 0.0
-                           else min(1.0, self._blend + dt / cfg.blend_time))
-            target = (self._blend * scheduled.as_array()
-                      + (1.0 - self._blend) * cfg.fallback.as_array())
-        step = cfg.gain_rate_limit.as_array() * dt
-        self._gains = self._gains + np.clip(target - self._gains, -step, step)
-        mode = (FALLBACK if scheduled is None
-                else SCHEDULED if self._blend >= 1.0 and np.allclose(self._gains, target)
-                else BLENDING)
+        self._gains, self._blend, mode = step_gains(
+            self._gains, self._blend, None if scheduled is None else scheduled.as_array(),
+            cfg.fallback.as_array(), cfg.gain_rate_limit.as_array(), dt, cfg.blend_time)
         self.status = LateralStatus(mode, reason, LateralGains.of(self._gains), scheduled,
                                     self._blend, age, saturated)
         k_p, k_r = self._gains

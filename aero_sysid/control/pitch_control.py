@@ -332,6 +332,28 @@ class PitchControlConfig:
                         ('k_q', self.fallback.k_q, self.gain_limit.k_q)))
 
 
+def step_gains(gains: np.ndarray, blend: float, scheduled: Optional[np.ndarray],
+               fallback: np.ndarray, rate_limit: np.ndarray, dt: float,
+               blend_time: float) -> tuple[np.ndarray, float, str]:
+    """One command step of a scheduled controller's gains: (gains, blend, mode).
+
+    Without ``scheduled`` gains the target is ``fallback`` and the blend restarts at 0; with
+    them the blend grows by ``dt / blend_time`` (instantly when 0) toward the scheduled gains.
+    The gains move toward the target by at most ``rate_limit × dt``. ``mode`` is FALLBACK,
+    BLENDING or SCHEDULED (blend complete and the target reached).
+    """
+    if scheduled is None:
+        blend, target = 0.0, fallback
+    else:
+        blend = 1.0 if blend_time == 0.0 else min(1.0, blend + dt / blend_time)
+        target = blend * scheduled + (1.0 - blend) * fallback
+    step = rate_limit * dt
+    gains = gains + np.clip(target - gains, -step, step)
+    mode = (FALLBACK if scheduled is None
+            else SCHEDULED if blend >= 1.0 and np.allclose(gains, target) else BLENDING)
+    return gains, blend, mode
+
+
 def check_settings(positive: Mapping[str, Any], at_least_zero: Mapping[str, Any],
                    fallbacks: Sequence[tuple[str, float, float]]) -> None:
     """Refuse a controller setting that is out of its range, by name.
@@ -448,19 +470,9 @@ class PitchController:
         self._alpha_ref += -math.expm1(-dt / cfg.alpha_washout) * (alpha - self._alpha_ref)
         age = None if self._derivatives is None else t - self._derivatives.stamp
         scheduled, saturated, reason = self._schedule(age, airspeed, density)
-        if scheduled is None:
-            self._blend = 0.0
-            target = cfg.fallback.as_array()
-        else:
-            self._blend = (1.0 if cfg.blend_time == 0.0
-                           else min(1.0, self._blend + dt / cfg.blend_time))
-            target = (self._blend * scheduled.as_array()
-                      + (1.0 - self._blend) * cfg.fallback.as_array())
-        step = cfg.gain_rate_limit.as_array() * dt
-        self._gains = self._gains + np.clip(target - self._gains, -step, step)
-        mode = (FALLBACK if scheduled is None
-                else SCHEDULED if self._blend >= 1.0 and np.allclose(self._gains, target)
-                else BLENDING)
+        self._gains, self._blend, mode = step_gains(
+            self._gains, self._blend, None if scheduled is None else scheduled.as_array(),
+            cfg.fallback.as_array(), cfg.gain_rate_limit.as_array(), dt, cfg.blend_time)
         self.status = ControllerStatus(mode, reason, Gains.of(self._gains), scheduled,
                                        self._blend, age, saturated)
         k_alpha, k_q = self._gains

@@ -17,17 +17,14 @@ import numpy as np
 import pytest
 
 from aero_sysid.control.lateral_control import (
-    BLENDING,
-    FALLBACK,
     lateral_loop,
     LateralController,
     LateralGains,
     LateralModel,
     place_lateral,
-    SCHEDULED,
     two_state_yaw_gain,
 )
-from aero_sysid.control.pitch_control import DesignError
+from aero_sysid.control.pitch_control import BLENDING, DesignError, FALLBACK, SCHEDULED
 from aero_sysid.errors import ConfigError
 from aero_sysid.messages.arrays import LabelledArray
 from aero_sysid.sim.aerodynamics import COEFFICIENT_NAMES, INPUT_NAMES, RpvAerodynamics
