@@ -56,7 +56,8 @@ def model_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
-@pytest.mark.parametrize('executable', ['sampler', 'trainer', 'estimator'])
+@pytest.mark.parametrize('executable', ['sampler', 'trainer', 'estimator', 'controller',
+                                        'lateral_controller'])
 def test_node_comes_up_and_stops_cleanly_on_sigint(prefix, probe, model_file, monkeypatch,
                                                    executable):
     path = _ros2_run_path(prefix, executable, monkeypatch)

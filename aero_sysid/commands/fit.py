@@ -27,11 +27,12 @@ from aero_sysid.identification.training_parameters import training_config_from, 
 from aero_sysid.identification.uncertainty import with_uncertainty
 from aero_sysid.messages.topics import add_topic_arguments, topic_names
 from aero_sysid.parameters import node_values
-from aero_sysid.sampling.samples import AXES, SampleSet
+from aero_sysid.sampling.samples import AXES, CONTROL_INPUTS, KINEMATIC_INPUTS, SampleSet
 
 # Option → TrainingConfig field.
 _OVERRIDES = {'hidden': 'hidden', 'ensemble': 'ensemble', 'epochs': 'max_epochs',
-              'learning_rate': 'learning_rate', 'loss': 'loss', 'seed': 'seed'}
+              'learning_rate': 'learning_rate', 'loss': 'loss', 'seed': 'seed',
+              'mlp_inputs': 'mlp_inputs'}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -53,6 +54,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument('--learning-rate', type=float, metavar='LR', help='Adam learning rate')
     group.add_argument('--loss', choices=('mse', 'huber'), help='training loss')
     group.add_argument('--seed', type=int, help='random seed')
+    group.add_argument('--mlp-inputs', nargs='+', metavar='NAME', type=_input_name,
+                       help='the inputs the MLP sees; the others enter linearly, one slope '
+                            'each (e.g. the kinematic inputs: controls linear)')
+
+
+def _input_name(name: str) -> str:
+    """An input name the sampler knows (argparse type of ``--mlp-inputs``)."""
+    if name not in KINEMATIC_INPUTS + CONTROL_INPUTS:
+        raise argparse.ArgumentTypeError(
+            f'unknown input {name!r}; one of {", ".join(KINEMATIC_INPUTS + CONTROL_INPUTS)}')
+    return name
 
 
 def training_config(args: argparse.Namespace) -> TrainingConfig:

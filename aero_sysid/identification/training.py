@@ -78,7 +78,9 @@ class TrainingConfig:
     'huber' the outputs are scaled robustly and ``weight_decay`` around 1e-4 is measured to
     work; the default 1e-3 can hold the MLP at its linear start);
     ``guard_ols``: per coefficient, fall back to OLS unless the network validates better by
-    ``guard_z`` standard errors of the loss difference; ``refit``: after selection, retrain on
+    ``guard_z`` standard errors of the loss difference; ``mlp_inputs``: the inputs the MLP sees
+    (None: all; the others enter through the linear path only, so their derivatives are one
+    slope per flight, see :func:`linear_inputs`); ``refit``: after selection, retrain on
     all samples (validation blocks and gaps too), each member for its selected epochs.
     """
 
@@ -99,6 +101,7 @@ class TrainingConfig:
     huber_delta: float = 3.0
     guard_ols: bool = True
     guard_z: float = 2.0
+    mlp_inputs: Optional[tuple[str, ...]] = None
     refit: bool = True
     seed: int = 0
 
@@ -109,6 +112,12 @@ class TrainingConfig:
         except (TypeError, ValueError):
             raise ConfigError(f'training.hidden must be a list of widths, got {self.hidden!r}')
         object.__setattr__(self, 'hidden', hidden)
+        if self.mlp_inputs is not None:
+            if isinstance(self.mlp_inputs, str) or not all(
+                    isinstance(n, str) for n in self.mlp_inputs):
+                raise ConfigError('training.mlp_inputs must be a list of input names, '
+                                  f'got {self.mlp_inputs!r}')
+            object.__setattr__(self, 'mlp_inputs', tuple(self.mlp_inputs))
         checks = [
             ('hidden', bool(hidden) and min(hidden) >= 1, 'non-empty widths >= 1'),
             ('activation', self.activation in ACTIVATIONS, f'one of {sorted(ACTIVATIONS)}'),
@@ -150,6 +159,8 @@ class TrainingConfig:
         """JSON-able form."""
         d = asdict(self)
         d['hidden'] = list(self.hidden)
+        if self.mlp_inputs is not None:
+            d['mlp_inputs'] = list(self.mlp_inputs)
         return d
 
 
@@ -206,6 +217,7 @@ class _Problem:
     slope_all: torch.Tensor      # OLS on all rows: what the guard falls back to
     intercept_all: torch.Tensor
     delta: Optional[torch.Tensor]  # Huber thresholds (n_out,) or None (MSE)
+    linear_inputs: tuple[int, ...] = ()  # inputs the MLP does not see (linear_inputs)
 
 
 def validation_split(n: int, fraction: float, blocks: int,
@@ -330,7 +342,32 @@ def _problem(samples: SampleSet, train: np.ndarray, val: np.ndarray, in_scaler: 
     def t(a: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float64))
     return _Problem(t(x), t(y), t(w), torch.from_numpy(train), torch.from_numpy(val),
-                    t(slope), t(intercept), t(slope_all), t(intercept_all), delta)
+                    t(slope), t(intercept), t(slope_all), t(intercept_all), delta,
+                    linear_inputs(samples.input_names, config))
+
+
+def linear_inputs(input_names: Sequence[str], config: TrainingConfig) -> tuple[int, ...]:
+    """Indices of the inputs that enter only through the linear path (``config.mlp_inputs``).
+
+    Without a linear path the MLP sees every input. Names in ``mlp_inputs`` that are not
+    inputs are ignored, so one setting serves every axis set.
+    """
+    if config.mlp_inputs is None or not config.linear_path:
+        return ()
+    return tuple(i for i, n in enumerate(input_names) if n not in config.mlp_inputs)
+
+
+def _hide_inputs(net: EnsembleMLP, hidden: Sequence[int], *, grad: bool) -> None:
+    """Zero the MLP's first-layer weights (or their gradients) from the ``hidden`` inputs."""
+    if not hidden:
+        return
+    w = net.weights[0]
+    with torch.no_grad():
+        if grad:
+            if w.grad is not None:
+                w.grad[:, :, list(hidden)] = 0.0
+        else:
+            w[:, :, list(hidden)] = 0.0
 
 
 def _elementwise(r: torch.Tensor, delta: Optional[torch.Tensor]) -> torch.Tensor:
@@ -427,6 +464,7 @@ def _train(net: EnsembleMLP, prob: _Problem, config: TrainingConfig, *,
     only where ``polish`` (K,) is True.
     """
     run = _Run()
+    _hide_inputs(net, prob.linear_inputs, grad=False)
     params = list(net.parameters())
     xt, yt, wt = prob.x[prob.train], prob.y[prob.train], prob.w[prob.train]
     xv, yv, wv = prob.x[prob.val], prob.y[prob.val], prob.w[prob.val]
@@ -446,6 +484,7 @@ def _train(net: EnsembleMLP, prob: _Problem, config: TrainingConfig, *,
         opt.zero_grad()
         loss, _ = _loss_backward(net, xb, yb, wb, prob.delta,
                                  lambda: _penalty(net, config, prob.slope))
+        _hide_inputs(net, prob.linear_inputs, grad=True)
         opt.step()
         return float(loss.mean())
 
@@ -529,6 +568,7 @@ def _polish(net: EnsembleMLP, prob: _Problem, config: TrainingConfig,
         opt.zero_grad()
         loss, penalty = _loss_backward(net, xt, yt, wt, prob.delta,
                                        lambda: _penalty(net, config, prob.slope))
+        _hide_inputs(net, prob.linear_inputs, grad=True)
         return loss.sum() + penalty
     start = [p.detach().clone() for p in params]
     opt.step(closure)

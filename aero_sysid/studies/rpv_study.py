@@ -40,6 +40,7 @@ from aero_sysid.errors import BagError, ConfigError
 from aero_sysid.identification.baselines import OlsModel
 from aero_sysid.identification.model import AeroModel
 from aero_sysid.identification.training import fit_model, TrainingConfig, TrainingReport
+from aero_sysid.identification.uncertainty import UncertainModel, with_uncertainty
 from aero_sysid.messages.bagio import read_messages
 from aero_sysid.sampling.sampler import sample_bag, SamplerConfig
 from aero_sysid.sampling.samples import SampleSet
@@ -237,12 +238,19 @@ def load_flight(path: 'str | Path', vehicle: Vehicle, sampler: SamplerConfig = S
 
 @dataclass(frozen=True)
 class Fit:
-    """The two models fitted to the same samples, and the network's training report."""
+    """The two models fitted to the same samples, and the network's training report.
+
+    ``uncertain``: ``network`` with the noise model of every training sample at the sampler's
+    rate in its metadata (:func:`~aero_sysid.identification.uncertainty.with_uncertainty`),
+    for the derivatives' σ; None: σ from ``network``'s own noise model, NaN without one. Kept
+    apart from ``network`` so that the model saved and flown stays the one trained.
+    """
 
     network: AeroModel
     ols: OlsModel
     report: TrainingReport
     n_samples: int
+    uncertain: Optional[AeroModel] = None
 
 
 def _epoch_progress(progress: Optional[Progress], label: str,
@@ -272,7 +280,10 @@ def fit_methods(flights: Sequence[Flight], config: StudyConfig = DEFAULT, *,
         kept = f'; OLS kept for {", ".join(report.fallback_outputs)}' \
             if report.fallback_outputs else ''
         progress(f'{label}: {report.epochs} epochs in {report.wall_time_s:.1f} s{kept}')
-    return Fit(network, OlsModel.fit(samples), report, len(samples))
+    # The noise model from every training sample, at the sampler's rate (its input-noise
+    # differences are tuned to it), as the calibration study has it.
+    uncertain = with_uncertainty(network, SampleSet.concatenate([f.samples for f in flights]))
+    return Fit(network, OlsModel.fit(samples), report, len(samples), uncertain)
 
 
 @dataclass(frozen=True)
@@ -308,7 +319,11 @@ class Evaluation:
     """Both models on one flight, each mapping method → value.
 
     ``coefficients`` (N, n_out) at the true state, ``measured_coefficients`` at the measured
-    inputs, ``derivatives`` (key → (N,)) at the true state, and ``scores``.
+    inputs, ``derivatives`` (key → (N,)) at the true state, ``scores``, and
+    ``derivative_std`` (key → (N,), the derivatives' units): the standard deviation of each
+    derivative, the network's from its noise model and ensemble
+    (:class:`~aero_sysid.identification.uncertainty.UncertainModel`; NaN without a noise model),
+    OLS's its coloured-residual Cramér–Rao standard error (constant).
     """
 
     flight: Flight
@@ -316,6 +331,7 @@ class Evaluation:
     measured_coefficients: dict[str, np.ndarray]
     derivatives: dict[str, dict[str, np.ndarray]]
     scores: dict[str, Scores]
+    derivative_std: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
 
 
 def _nrms(estimate: np.ndarray, truth: np.ndarray, names: Sequence[str]) -> dict[str, float]:
@@ -361,15 +377,19 @@ def evaluate(fit: Fit, flight: Flight) -> Evaluation:
     columns = {key(c, n): (s.coefficient_names.index(c), s.input_names.index(n))
                for c, n in flight.pairs}
     net_y, net_jac = fit.network.evaluate(flight.true_inputs)
-    models = {'network': (net_y, net_jac, fit.network.predict(s.inputs)),
+    _, _, _, net_std = UncertainModel(fit.network if fit.uncertain is None
+                                      else fit.uncertain).evaluate(flight.true_inputs)
+    ols_std = np.sqrt(np.diagonal(fit.ols.covariance, axis1=1, axis2=2)[:, 1:])  # (n_out, n_in)
+    models = {'network': (net_y, net_jac, fit.network.predict(s.inputs), net_std),
               'ols': (fit.ols.predict(flight.true_inputs), fit.ols.jacobian(flight.true_inputs),
-                      fit.ols.predict(s.inputs))}
-    coefficients, measured, derivatives, scores = {}, {}, {}, {}
-    for method, (y, jac, y_measured) in models.items():
+                      fit.ols.predict(s.inputs), np.broadcast_to(ols_std, net_jac.shape))}
+    coefficients, measured, derivatives, scores, std = {}, {}, {}, {}, {}
+    for method, (y, jac, y_measured, jac_std) in models.items():
         coefficients[method], measured[method] = y, y_measured
         derivatives[method] = {k: jac[:, i, j] for k, (i, j) in columns.items()}
+        std[method] = {k: np.array(jac_std[:, i, j]) for k, (i, j) in columns.items()}
         scores[method] = _score(flight, y, y_measured, derivatives[method])
-    return Evaluation(flight, coefficients, measured, derivatives, scores)
+    return Evaluation(flight, coefficients, measured, derivatives, scores, std)
 
 
 @dataclass(frozen=True)

@@ -1,24 +1,32 @@
 """Figures of the RPV study and the noise sweep (PNG, matplotlib without a display).
 
 Every function draws one figure and writes it atomically to ``path`` (OSError when it cannot).
-The truth is black, the network blue, OLS orange (dashed where it is a constant).
+The truth is black, the network blue, OLS orange (dashed where it is a constant); around each
+derivative history its nominal 90 % interval (shaded; OLS's lighter, with dashed edges).
 """
 
 import io
 import math
 from pathlib import Path
-from typing import Mapping, Sequence, Union
+from typing import Any, Mapping, Optional, Sequence, Union
 
+from matplotlib.colors import to_rgba
 from matplotlib.figure import Figure
 import numpy as np
 
 from aero_sysid.atomic_file import atomic_write_bytes
 from aero_sysid.identification.training import TrainingReport
+from aero_sysid.studies.calibration import Z90
 from aero_sysid.studies.rpv_study import Evaluation, key, LINEAR_ALPHA, STALL_ALPHA, StudyResult
 
 PathLike = Union[str, Path]
 COLOURS = {'truth': 'k', 'network': 'tab:blue', 'ols': 'tab:orange'}
 LABELS = {'network': 'network', 'ols': 'OLS'}
+# The 90 % interval bands: the network's shaded, OLS's lighter with dashed edges.
+BANDS: dict[str, dict[str, Any]] = {
+    'network': {'facecolor': to_rgba(COLOURS['network'], 0.2), 'edgecolor': 'none'},
+    'ols': {'facecolor': to_rgba(COLOURS['ols'], 0.1), 'edgecolor': to_rgba(COLOURS['ols'], 0.7),
+            'lw': 0.6, 'ls': '--'}}
 UNITS = {'alpha': '1/rad', 'q_hat': '', 'elevator': '1/rad', 'airspeed': 's/m', 'throttle': '',
          'beta': '1/rad', 'p_hat': '', 'r_hat': '', 'aileron': '1/rad', 'rudder': '1/rad'}
 
@@ -57,11 +65,23 @@ def coefficient_history(evaluation: Evaluation, coefficient: str, path: PathLike
     _save(fig, path)
 
 
-def derivative_histories(evaluation: Evaluation, path: PathLike, *, title: str = '') -> None:
-    """Each assessed derivative against time: reference, network, OLS, and the recorded column.
+def interval_band(estimate: np.ndarray, std: np.ndarray) -> Optional[tuple[np.ndarray,
+                                                                           np.ndarray]]:
+    """The nominal 90 % interval estimate ± 1.645σ: (lower, upper), each (N,).
 
-    The recorded ``truth/derivatives`` column (α̇ held fixed) is dotted where it differs from
-    the quasi-steady reference.
+    None when σ is nowhere finite (a model without a noise model): no band is drawn.
+    """
+    std = np.asarray(std, dtype=float)
+    if not np.isfinite(std).any():
+        return None
+    return estimate - Z90 * std, estimate + Z90 * std
+
+
+def derivative_figure(evaluation: Evaluation, *, title: str = '') -> Figure:
+    """The figure :func:`derivative_histories` writes.
+
+    Around each model's history its :func:`interval_band` from ``evaluation.derivative_std``:
+    shaded for the network, lighter with dashed edges for OLS.
     """
     flight = evaluation.flight
     t = flight.time
@@ -75,8 +95,14 @@ def derivative_histories(evaluation: Evaluation, path: PathLike, *, title: str =
         ax.plot(t, flight.reference[k], color=COLOURS['truth'], lw=1.6, label='reference')
         for method, style in (('network', '-'), ('ols', '--')):
             error = evaluation.scores[method].linear.get(k, math.nan)
-            ax.plot(t, evaluation.derivatives[method][k], style, color=COLOURS[method], lw=1.0,
+            estimate = evaluation.derivatives[method][k]
+            ax.plot(t, estimate, style, color=COLOURS[method], lw=1.0,
                     label=f'{LABELS[method]} ({100 * error:.1f} %)')
+            std = evaluation.derivative_std.get(method, {}).get(k)
+            band = None if std is None else interval_band(estimate, std)
+            if band is not None:
+                ax.fill_between(t, *band, label=f'{LABELS[method]} 90 % interval',
+                                **BANDS[method])
         unit = UNITS.get(name, '')
         ax.set_ylabel(f'∂{coefficient}/∂{name}' + (f' ({unit})' if unit else ''), fontsize=9)
         ax.grid(alpha=0.3)
@@ -84,7 +110,17 @@ def derivative_histories(evaluation: Evaluation, path: PathLike, *, title: str =
     axes[0].set_title(title or f'{flight.name}: derivatives (median relative error, '
                       f'α < {math.degrees(LINEAR_ALPHA):g}°)', fontsize=10)
     axes[-1].set_xlabel('time (s)')
-    _save(fig, path)
+    return fig
+
+
+def derivative_histories(evaluation: Evaluation, path: PathLike, *, title: str = '') -> None:
+    """Each assessed derivative against time: reference, network, OLS, and the recorded column.
+
+    The recorded ``truth/derivatives`` column (α̇ held fixed) is dotted where it differs from
+    the quasi-steady reference. Each model's history carries its nominal 90 % interval
+    (±1.645σ), where its σ is known (:func:`derivative_figure`).
+    """
+    _save(derivative_figure(evaluation, title=title), path)
 
 
 def training_curve(report: TrainingReport, path: PathLike, *, title: str = '') -> None:

@@ -134,3 +134,20 @@ def test_replay_windows_keep_exactly_the_full_replays_estimates_inside_them(bag,
                 '--start', '9.0')
     assert late.returncode == 2 and 'outside the bag, which spans 0 to' in late.stderr
     assert not (tmp_path / 'x').exists()
+
+
+def test_fit_mlp_inputs_keeps_the_others_out_of_the_mlp_and_refuses_unknown_names(bag,
+                                                                                  tmp_path):
+    model = tmp_path / 'kinematic.pt'
+    result = _cli('fit', bag, '--vehicle', PARAMS, '--model', model, '--mlp-inputs', 'alpha',
+                  'airspeed', '--hidden', '4', '--ensemble', '1', '--epochs', '5', '--seed', '3')
+    assert result.returncode == 0, result.stderr
+    m = load_model(model)
+    assert m.config.metadata['training']['mlp_inputs'] == ['alpha', 'airspeed']
+    first = m.state_dict()['weights.0']                      # (K, width, n_in)
+    seen = [m.input_names.index(n) for n in ('alpha', 'airspeed')]
+    assert not first[:, :, [i for i in range(len(m.input_names)) if i not in seen]].any()
+    result = _cli('fit', bag, '--vehicle', PARAMS, '--model', tmp_path / 'x.pt',
+                  '--mlp-inputs', 'alpha', 'elevatr')
+    assert result.returncode == 2 and "unknown input 'elevatr'" in result.stderr
+    assert not (tmp_path / 'x.pt').exists()

@@ -303,3 +303,43 @@ def test_an_online_model_gets_the_noise_model_the_trainer_node_attaches():
     assert model is not None
     uncertain = UncertainModel(with_uncertainty(model, trainer.samples()))
     assert uncertain.noise is not None
+
+
+def test_inputs_outside_the_mlp_keep_one_slope_and_it_is_the_true_one(test_inputs):
+    """``mlp_inputs``: elevator enters linearly, so CL_δe is one number, unbiased by the stall.
+
+    The flight moves the elevator with α (trim-like, correlation about −0.9), so a least-squares
+    line through the stalled CL blames part of the stall on the elevator; the network learns
+    the stall from α alone and the elevator slope comes out right.
+    """
+    rng = np.random.default_rng(7)
+    n = 3000
+    alpha = smooth(rng, n, 1.5, -0.04, 0.24)
+    elevator = -0.5 * alpha + smooth(rng, n, 0.4, -0.03, 0.03)
+    x = np.column_stack([alpha, smooth(rng, n, 0.3, -0.005, 0.005), elevator])
+    y = truth(x) + rng.normal(size=(n, 2)) * 0.01
+    data = SampleSet(np.arange(n) * DT, x, y, NAMES, COEFS)
+    cfg = replace(FAST, mlp_inputs=('alpha', 'q_hat', 'beta'))
+    model, report = fit_model(data, cfg)
+    assert 'CL' not in report.fallback_outputs
+    assert not model.state_dict()['weights.0'][:, :, 2].any()
+    _, jac = model.evaluate(test_inputs)
+    cl_de = jac[:, 0, 2]
+    # One slope: the MLP contributes exactly zero, the linear path's sum is the same number on
+    # every sample up to float64 rounding of the standardisation (~1e-15 relative).
+    assert np.ptp(cl_de) <= 1e-12 * abs(cl_de[0])
+    ols = OlsModel.fit(data)
+    ols_error = abs(ols.theta[0, 3] - 0.4)
+    # Measured: network 0.380 against OLS 0.455 (the stall's bias), error ratio 0.36; the bound
+    # 0.5 leaves room for the label noise, which moves a slope by ~0.01 at this elevator spread.
+    # (With every input in the MLP, CL_δe wanders by 0.55 from sample to sample.)
+    assert abs(cl_de[0] - 0.4) < 0.5 * ols_error
+    slope_err = rms(jac[:, 0, 0] - truth_jacobian(test_inputs)[:, 0, 0])
+    slope_ols = rms(ols.jacobian(test_inputs)[:, 0, 0] - truth_jacobian(test_inputs)[:, 0, 0])
+    assert slope_err < 0.5 * slope_ols                      # the stall is still learned
+
+
+def test_mlp_inputs_must_be_names():
+    with pytest.raises(ConfigError, match='training.mlp_inputs'):
+        TrainingConfig(mlp_inputs='alpha')
+    assert TrainingConfig.from_mapping({'mlp_inputs': ['alpha']}).mlp_inputs == ('alpha',)

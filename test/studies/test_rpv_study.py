@@ -11,12 +11,15 @@
 
 from dataclasses import replace
 import math
+from statistics import NormalDist
 
+from matplotlib.collections import PolyCollection
 import numpy as np
 import pytest
 
 from aero_sysid.errors import ConfigError
 from aero_sysid.identification.baselines import OlsModel
+from aero_sysid.identification.uncertainty import NoiseModel
 from aero_sysid.sim.aerodynamics import COEFFICIENT_NAMES, INPUT_NAMES, RpvAerodynamics
 from aero_sysid.studies.rpv_study import (
     ASSESSED,
@@ -33,6 +36,7 @@ from aero_sysid.studies.rpv_study import (
     stall_ratios,
     VARIANTS,
 )
+from aero_sysid.studies.study_figures import derivative_figure, LABELS
 from aero_sysid.studies.truth import TruthSeries
 
 
@@ -148,6 +152,75 @@ def test_turbulent_variant_halves_the_ols_damping_error(variants):
     net, ols = _scores(variants('turbulent'))
     assert net.nrms['Cm'] < 0.19 and net.nrms['CL'] < 0.05
     assert net.linear['Cm_q_hat'] < 0.5 * ols.linear['Cm_q_hat']
+
+
+# --- the derivatives' 90 % intervals ------------------------------------------------------------
+
+
+def test_network_sigma_of_an_output_handed_to_ols_is_the_ols_standard_error(variants, bags,
+                                                                             vehicle):
+    """Where the guard kept OLS the network's σ is OLS's Cramér–Rao error on the same samples.
+
+    Plus the errors-in-variables slope bias the noise model adds (most of σ on this flight);
+    with one member there is no ensemble spread.
+    """
+    result = variants('noisy')
+    assert {'CL', 'Cm'} <= set(result.fit.report.fallback_outputs), 'the guard kept OLS'
+    e = result.validation
+    # The noise model's samples: every training sample at the sampler's rate.
+    ols = OlsModel.fit(load_flight(bags / 'baseline_noisy', vehicle).samples)
+    bias = NoiseModel.from_model(result.fit.uncertain).slope_bias
+    model = result.fit.network
+    for coefficient, name in ASSESSED:
+        o, i = model.output_names.index(coefficient), model.input_names.index(name)
+        k = key(coefficient, name)
+        expected = math.sqrt(ols.covariance[o, 1 + i, 1 + i] + bias[o, i] ** 2)
+        # The same residuals up to rounding (measured 1e-13 relative); OLS on the stride-4
+        # samples instead would differ by 15-20 %.
+        np.testing.assert_allclose(e.derivative_std['network'][k], expected, rtol=1e-9,
+                                   err_msg=k)
+        # OLS's own σ: its standard error (on its stride-4 samples), the same at every sample.
+        np.testing.assert_array_equal(e.derivative_std['ols'][k],
+                                      result.fit.ols.standard_errors[coefficient][name])
+
+
+def _bands(ax):
+    return {c.get_label(): c for c in ax.collections if isinstance(c, PolyCollection)}
+
+
+def _edges(band, t):
+    """The lower and upper edge of a fill_between polygon at the abscissae ``t`` (sorted)."""
+    x, y = band.get_paths()[0].vertices.T
+    index = np.searchsorted(t, x)
+    assert np.array_equal(t[index], x), 'every vertex at a sample time'
+    lower, upper = np.full(len(t), np.inf), np.full(len(t), -np.inf)
+    np.minimum.at(lower, index, y)
+    np.maximum.at(upper, index, y)
+    return lower, upper
+
+
+def test_the_derivative_figure_draws_each_estimate_within_its_90_percent_interval(variants):
+    result = variants('noisy')
+    z = NormalDist().inv_cdf(0.95)            # two-sided 90 %
+    for fit, methods in ((result.fit, ('network', 'ols')),
+                         (replace(result.fit, uncertain=None), ('ols',))):
+        e = evaluate(fit, result.validation.flight)
+        fig = derivative_figure(e)
+        t = e.flight.time
+        for ax, (coefficient, name) in zip(fig.axes, e.flight.pairs):
+            k = key(coefficient, name)
+            bands = _bands(ax)
+            # Without a noise model the network's σ is NaN and no band is drawn.
+            assert set(bands) == {f'{LABELS[m]} 90 % interval' for m in methods}, k
+            assert np.isnan(e.derivative_std['network'][k]).all() == (len(methods) == 1)
+            for m in methods:
+                lower, upper = _edges(bands[f'{LABELS[m]} 90 % interval'], t)
+                estimate, std = e.derivatives[m][k], e.derivative_std[m][k]
+                # z from the normal quantile function; rounding of z·σ only.
+                np.testing.assert_allclose(lower, estimate - z * std, rtol=1e-12, atol=0,
+                                           err_msg=f'{m} {k}')
+                np.testing.assert_allclose(upper, estimate + z * std, rtol=1e-12, atol=0,
+                                           err_msg=f'{m} {k}')
 
 
 # --- stall -------------------------------------------------------------------------------------
