@@ -2,7 +2,8 @@
 
 Flies (or reuses, from ``--flights``) each aircraft's training, validation and calm flights, fits
 both models per group and training seed, and writes ``outside_fdm.json``, ``outside_fdm.md``
-(the table) and ``outside_fdm.png`` to ``--out`` (see :mod:`aero_sysid.studies.outside_fdm`).
+(the table) and ``outside_fdm.png`` to ``--out`` (see :mod:`aero_sysid.studies.outside_fdm`);
+with ``--calibration`` also ``outside_fdm_calibration.md`` (the σ coverage table, in the JSON too).
 """
 
 import argparse
@@ -11,9 +12,17 @@ from pathlib import Path
 
 from aero_sysid.atomic_file import atomic_write_text
 from aero_sysid.errors import AeroSysidError, ConfigError
-from aero_sysid.studies.outside_fdm import figure, format_table, run_study, StudyConfig, to_json
+from aero_sysid.studies.outside_fdm import (
+    figure,
+    format_calibration_table,
+    format_table,
+    run_study,
+    StudyConfig,
+    to_json,
+)
 
 SUMMARY, TABLE, FIGURE = 'outside_fdm.json', 'outside_fdm.md', 'outside_fdm.png'
+CALIBRATION_TABLE = 'outside_fdm_calibration.md'
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -33,6 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              '(default) or on time blocks of the training flight')
     parser.add_argument('--alpha-dot', action='store_true',
                         help='add alpha_dot_hat to the longitudinal inputs')
+    parser.add_argument('--calibration', action='store_true',
+                        help='also fly a turbulent check flight and score the coverage of the '
+                             "networks' 90%% intervals on it and on the calm flight")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -41,19 +53,26 @@ def run(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise ConfigError(f'--out {out} exists and is not a folder')
     config = StudyConfig(aircraft=tuple(args.aircraft), seeds=tuple(args.seeds),
-                         guard=args.guard, alpha_dot=args.alpha_dot)
+                         guard=args.guard, alpha_dot=args.alpha_dot,
+                         calibration=args.calibration)
 
     def progress(line: str) -> None:
         print(f'outside-fdm: {line}', flush=True)
     result = run_study(args.flights or out / 'flights', config, progress=progress)
     table = format_table(result['figures'])
     print(table)
+    written = [out / SUMMARY, out / TABLE, out / FIGURE]
     try:
         out.mkdir(parents=True, exist_ok=True)
         figure(result['figures'], out / FIGURE)
         atomic_write_text(out / TABLE, table + '\n')
+        if config.calibration:
+            calibration = format_calibration_table(result['calibration'])
+            print(calibration)
+            atomic_write_text(out / CALIBRATION_TABLE, calibration + '\n')
+            written.append(out / CALIBRATION_TABLE)
         atomic_write_text(out / SUMMARY, json.dumps(to_json(result), indent=2) + '\n')
     except OSError as exc:
         raise AeroSysidError(f'cannot write to {out}: {exc}') from exc
-    print(f'outside-fdm: wrote {out / SUMMARY}, {out / TABLE}, {out / FIGURE}')
+    print(f'outside-fdm: wrote {", ".join(map(str, written))}')
     return 0

@@ -22,12 +22,15 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from aero_sysid.errors import ConfigError
+from aero_sysid.identification.model import AeroModel
 from aero_sysid.identification.uncertainty import UncertainModel, with_uncertainty
 from aero_sysid.sampling.samples import SampleSet
 from aero_sysid.sampling.vehicle import Vehicle
 from aero_sysid.studies.rpv_study import (
     ASSESSED,
     fit_methods,
+    Flight,
     key,
     LINEAR_ALPHA,
     load_flight,
@@ -37,6 +40,8 @@ from aero_sysid.studies.rpv_study import (
 )
 
 Z90 = 1.6448536269514722        # two-sided 90 % normal quantile
+COVERAGE_TARGET = (0.80, 0.98)  # coverage of ±1.645σ: neither too narrow nor saturated
+SHARPNESS_TARGET = 4.0          # half-width / median error at most: not bought by width
 MEMBERS = 3
 # The study's quick fit (600 epochs, 25 Hz) with an ensemble, so the member spread is measured.
 CONFIG = replace(QUICK, training=replace(QUICK.training, ensemble=MEMBERS))
@@ -90,19 +95,47 @@ def calibrate(training: Sequence['str | Path'], validation: 'str | Path', vehicl
     # The noise model from every training sample, at the sampler's rate (its input-noise
     # differences are tuned to it).
     model = with_uncertainty(fit.network, SampleSet.concatenate([f.samples for f in flights]))
-    _, jac, _, jac_std = UncertainModel(model).evaluate(check.samples.inputs)
-    linear = check.alpha < LINEAR_ALPHA
+    n_samples, derivatives = calibrate_flight(model, check)
+    return CalibrationResult(variant, ', '.join(f.name for f in flights), check.name, n_samples,
+                             derivatives)
+
+
+def derivative_calibration(name: str, estimate: np.ndarray, std: np.ndarray,
+                           truth: np.ndarray) -> DerivativeCalibration:
+    """The figures of one derivative from its per-sample ``estimate``, ``std`` and ``truth``.
+
+    The three arrays (N,) share the derivative's units; NaN σ counts as not covering.
+    """
+    error = np.abs(estimate - truth)
+    return DerivativeCalibration(name, float(np.mean(error <= Z90 * std)), float(np.median(std)),
+                                 float(np.median(error)), float(np.median(estimate)),
+                                 float(np.median(truth)))
+
+
+def calibrate_flight(model: AeroModel,
+                     flight: Flight) -> tuple[int, tuple[DerivativeCalibration, ...]]:
+    """Score the σ of ``model``'s derivatives of ``flight.pairs`` against ``flight.reference``.
+
+    ``model`` carries its noise model (:func:`with_uncertainty`); it is evaluated at the measured
+    inputs of the samples whose true α is below :data:`LINEAR_ALPHA`. Returns the number of
+    those samples and one :class:`DerivativeCalibration` per pair.
+
+    Raises:
+        ConfigError: ``model`` has no noise model, or ``flight`` no linear-region sample.
+    """
+    uncertain = UncertainModel(model)
+    if uncertain.noise is None:
+        raise ConfigError(f'{flight.name}: the model has no noise model (see with_uncertainty)')
+    linear = flight.alpha < LINEAR_ALPHA
+    if not linear.any():
+        raise ConfigError(f'{flight.name}: no sample with true alpha below {LINEAR_ALPHA} rad')
+    _, jac, _, jac_std = uncertain.evaluate(flight.samples.inputs[linear])
     out = []
-    for c, n in pairs:
+    for c, n in flight.pairs:
         o, i = model.output_names.index(c), model.input_names.index(n)
-        truth = check.reference[key(c, n)][linear]
-        value, std = jac[linear, o, i], jac_std[linear, o, i]
-        error = np.abs(value - truth)
-        out.append(DerivativeCalibration(
-            f'{c}/{n}', float(np.mean(error <= Z90 * std)), float(np.median(std)),
-            float(np.median(error)), float(np.median(value)), float(np.median(truth))))
-    return CalibrationResult(variant, ', '.join(f.name for f in flights), check.name,
-                             int(linear.sum()), tuple(out))
+        out.append(derivative_calibration(f'{c}/{n}', jac[:, o, i], jac_std[:, o, i],
+                                          flight.reference[key(c, n)][linear]))
+    return int(linear.sum()), tuple(out)
 
 
 def run_variant(bags: 'str | Path', variant: str, vehicle: Vehicle,

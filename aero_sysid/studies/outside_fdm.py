@@ -20,6 +20,12 @@ against the reference (longitudinal without α̇̂: the quasi-steady reference o
 coefficients at the true inputs of the ``train`` samples: what the network reaches when the
 labels carry no sensor noise and no differentiation error. Each figure is reported per training
 seed; network − OLS standard errors are those of :mod:`~aero_sysid.studies.seed_spread`.
+
+With ``StudyConfig.calibration`` each network, given the noise model of its ``train`` samples,
+also has its σ scored (:func:`~aero_sysid.studies.calibration.calibrate_flight`: coverage of
+±1.645σ and half-width / median error per derivative, against the same reference and on the same
+α < 10° samples as the derivative errors) on the :data:`CALIBRATION_CHECKS`: ``calm`` (clean)
+and ``turbulent`` (:data:`TURBULENT`: the ``train`` conditions on another card).
 """
 
 from dataclasses import dataclass, field, replace
@@ -37,9 +43,17 @@ from aero_sysid.atomic_file import atomic_write_bytes
 from aero_sysid.commands.samples import offline_settings, OfflineSettings
 from aero_sysid.errors import BagError, ConfigError
 from aero_sysid.identification.baselines import OlsModel
+from aero_sysid.identification.model import AeroModel
 from aero_sysid.identification.training import fit_model, TrainingConfig
+from aero_sysid.identification.uncertainty import with_uncertainty
 from aero_sysid.sampling.sampler import sample_bag
-from aero_sysid.sampling.samples import SampleSet
+from aero_sysid.sampling.samples import KINEMATIC_INPUTS, SampleSet
+from aero_sysid.studies.calibration import (
+    calibrate_flight,
+    COVERAGE_TARGET,
+    DerivativeCalibration,
+    SHARPNESS_TARGET,
+)
 from aero_sysid.studies.rpv_study import (
     ALPHA_DOT,
     evaluate,
@@ -76,6 +90,9 @@ class FlightSpec:
 FLIGHTS = {'train': FlightSpec('realistic', 'moderate', 1, False),
            'validation': FlightSpec('realistic', 'moderate', 3, False),
            'calm': FlightSpec('none', 'none', 2, True)}
+# The calibration's turbulent check flight, flown only with ``StudyConfig.calibration``.
+TURBULENT = FlightSpec('realistic', 'moderate', 4, True)
+CALIBRATION_CHECKS = {'clean': 'calm', 'turbulent': 'turbulent'}    # check → flight
 
 
 @dataclass(frozen=True)
@@ -97,8 +114,13 @@ GROUPS = {
 }
 # The network of the RPV study (32x32, weight decay 1e-5, three members); early stopping after
 # 100 stale epochs keeps a 100 s, 50 Hz flight's fit well inside a minute on one core.
+# Controls (elevator, aileron, rudder, throttle) enter through the linear path only: with them
+# in the MLP it traded control slopes against rates along the card's correlated directions
+# (seed 0, network / OLS error: 737 Cn_δr 27x, Cm_δe 2.0x, pa28 Cl_p̂ 4.4x, Cl_δa 4.3x; with
+# them linear 1.00x, 0.97x, 1.10x, 1.05x).
 TRAINING = TrainingConfig(hidden=(32, 32), weight_decay=1e-5, ensemble=3, max_epochs=1500,
-                          patience=100, validation_blocks=3, seed=0)
+                          patience=100, validation_blocks=3, mlp_inputs=KINEMATIC_INPUTS,
+                          seed=0)
 
 
 @dataclass(frozen=True)
@@ -107,6 +129,7 @@ class StudyConfig:
 
     ``guard``: 'flight' (validate on the separate ``validation`` flight) or 'blocks' (time
     blocks of the training flight). ``alpha_dot``: add α̇̂ to the longitudinal inputs.
+    ``calibration``: also fly :data:`TURBULENT` and score the networks' σ (module docstring).
     """
 
     aircraft: tuple[str, ...] = ('pa28', 'c310', '737', 'T37', 'A4', 'DHC6', 'J3Cub')
@@ -116,6 +139,7 @@ class StudyConfig:
     training: TrainingConfig = TRAINING
     guard: str = 'flight'
     alpha_dot: bool = False
+    calibration: bool = False
 
     def __post_init__(self) -> None:
         if self.guard not in ('flight', 'blocks'):
@@ -130,24 +154,29 @@ class StudyConfig:
             return replace(g, inputs=g.inputs + (ALPHA_DOT,))
         return g
 
+    @property
+    def flights(self) -> dict[str, FlightSpec]:
+        """The flights to fly: :data:`FLIGHTS`, and :data:`TURBULENT` with ``calibration``."""
+        return {**FLIGHTS, 'turbulent': TURBULENT} if self.calibration else dict(FLIGHTS)
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-able form."""
         return {'aircraft': list(self.aircraft), 'seeds': list(self.seeds),
                 'duration_s': self.duration, 'rate_hz': self.rate,
                 'training': self.training.to_dict(), 'guard': self.guard,
-                'alpha_dot': self.alpha_dot,
-                'flights': {n: vars(s) for n, s in FLIGHTS.items()}}
+                'alpha_dot': self.alpha_dot, 'calibration': self.calibration,
+                'flights': {n: vars(s) for n, s in self.flights.items()}}
 
 
 def fly_flights(aircraft: str, folder: Path, config: StudyConfig, *,
                 progress: Optional[Progress] = None) -> dict[str, Path]:
-    """The bags of :data:`FLIGHTS` and the vehicle file in ``folder`` (flown when absent)."""
+    """The bags of ``config.flights`` and the vehicle file in ``folder`` (flown when absent)."""
     from aero_sysid.sim import jsbsim_flight, jsbsim_model  # jsbsim only when flying
 
     jsbsim_model.check_aircraft(aircraft)
     folder.mkdir(parents=True, exist_ok=True)
     paths = {}
-    for name, spec in FLIGHTS.items():
+    for name, spec in config.flights.items():
         path = folder / name
         if not path.exists():
             start = time.perf_counter()
@@ -247,15 +276,41 @@ def figures(aircraft: str, group: str, seed: int, main: Evaluation,
     return out
 
 
+@dataclass(frozen=True)
+class Calibration:
+    """The σ figures of one network (aircraft, group, training seed) on one check flight.
+
+    ``check``: a key of :data:`CALIBRATION_CHECKS`; ``n_samples``: its samples with α < 10°.
+    """
+
+    aircraft: str
+    group: str
+    seed: int
+    check: str
+    n_samples: int
+    derivatives: tuple[DerivativeCalibration, ...]
+
+
+def calibration_figures(aircraft: str, group: str, seed: int, network: AeroModel,
+                        samples: SampleSet, checks: dict[str, Flight]) -> list[Calibration]:
+    """Score ``network``, given the noise model of its training ``samples``, on each check."""
+    model = with_uncertainty(network, samples)
+    return [Calibration(aircraft, group, seed, name, *calibrate_flight(model, flight))
+            for name, flight in checks.items()]
+
+
 def run_aircraft(aircraft: str, folder: Path, config: StudyConfig, *,
-                 progress: Optional[Progress] = None) -> tuple[list[Score], dict[str, Any]]:
+                 progress: Optional[Progress] = None
+                 ) -> tuple[list[Score], list[Calibration], dict[str, Any]]:
     """Fly (or reuse) the flights of ``aircraft`` in ``folder``; fit and score every group/seed.
 
-    Returns the figures and timings (s per fit, samples per fit).
+    Returns the figures, the calibration (empty without ``config.calibration``) and timings
+    (s per fit, samples per fit).
     """
     paths = fly_flights(aircraft, folder, config, progress=progress)
     settings = offline_settings(folder / VEHICLE_FILE)
     out: list[Score] = []
+    calibration: list[Calibration] = []
     timing: dict[str, Any] = {}
     for name in GROUPS:
         group = config.group(name)
@@ -263,6 +318,8 @@ def run_aircraft(aircraft: str, folder: Path, config: StudyConfig, *,
         validation = (training_samples(paths['validation'], settings, group)[0]
                       if config.guard == 'flight' else None)
         check = check_flight(paths['calm'], settings, group)
+        checks = ({c: check_flight(paths[f], settings, group)
+                   for c, f in CALIBRATION_CHECKS.items()} if config.calibration else {})
         ols = OlsModel.fit(samples)
         for seed in config.seeds:
             training = replace(config.training, seed=seed)
@@ -273,6 +330,7 @@ def run_aircraft(aircraft: str, folder: Path, config: StudyConfig, *,
             main = evaluate(Fit(network, ols, report, len(samples)), check)
             ideal = evaluate(Fit(best, ols, report, len(perfect)), check)
             out += figures(aircraft, name, seed, main, ideal)
+            calibration += calibration_figures(aircraft, name, seed, network, samples, checks)
             timing.setdefault(name, []).append(
                 {'seed': seed, 'fit_s': seconds, 'samples': len(samples),
                  'epochs': report.epochs, 'ols_kept': list(report.fallback_outputs)})
@@ -280,19 +338,21 @@ def run_aircraft(aircraft: str, folder: Path, config: StudyConfig, *,
                 kept = ', '.join(report.fallback_outputs) or 'none'
                 progress(f'{aircraft} {name} seed {seed}: fit {seconds:.1f} s, '
                          f'{report.epochs} epochs, OLS kept for {kept}')
-    return out, timing
+    return out, calibration, timing
 
 
 def run_study(folder: Path, config: StudyConfig = StudyConfig(), *,
               progress: Optional[Progress] = None) -> dict[str, Any]:
     """The whole study; flights are kept in ``folder/<aircraft>/`` and reused when present."""
     scores: list[Score] = []
+    calibration: list[Calibration] = []
     timing = {}
     for aircraft in config.aircraft:
-        rows, timing[aircraft] = run_aircraft(aircraft, folder / aircraft, config,
-                                              progress=progress)
+        rows, calibrated, timing[aircraft] = run_aircraft(aircraft, folder / aircraft, config,
+                                                          progress=progress)
         scores += rows
-    return {'config': config, 'figures': scores, 'timing': timing}
+        calibration += calibrated
+    return {'config': config, 'figures': scores, 'calibration': calibration, 'timing': timing}
 
 
 def summary(rows: Sequence[Score]) -> list[dict[str, Any]]:
@@ -327,9 +387,12 @@ def to_json(result: dict[str, Any]) -> dict[str, Any]:
         if isinstance(value, list):
             return [clean(v) for v in value]
         return value
+    calibration = [{**vars(c), 'derivatives': [{**vars(d), 'sharpness': d.sharpness}
+                                               for d in c.derivatives]}
+                   for c in result['calibration']]
     return clean({'config': result['config'].to_dict(), 'summary': summary(result['figures']),
                   'per_seed': [vars(f) for f in result['figures']],
-                  'timing': result['timing']})
+                  'calibration': calibration, 'timing': result['timing']})
 
 
 def format_table(rows: Sequence[Score]) -> str:
@@ -346,6 +409,41 @@ def format_table(rows: Sequence[Score]) -> str:
                      f'{n["median"]:.4f} | {n["min"]:.4f}–{n["max"]:.4f} | '
                      f'{e["perfect"]["median"]:.4f} | {e["network_over_ols"]:.2f} | '
                      f'{e["standard_error"]:.4f} | {e["seeds_losing"]}/{e["seeds"]} |')
+    return '\n'.join(lines)
+
+
+def format_calibration_table(rows: Sequence[Calibration]) -> str:
+    """Markdown: per aircraft, seed and derivative, each check's truth, σ, coverage, sharpness.
+
+    Figures outside the targets (coverage 0.80-0.98, half-width / median error ≤ 4) are in
+    bold and listed below the table.
+    """
+    checks = list(dict.fromkeys(r.check for r in rows))
+    cells: dict[tuple[str, int, str], dict[str, DerivativeCalibration]] = {}
+    for r in rows:
+        for d in r.derivatives:
+            cells.setdefault((r.aircraft, r.seed, d.name), {})[r.check] = d
+    lines = ['| aircraft | seed | derivative | '
+             + ' | '.join(f'{c}: truth | {c}: median σ | {c}: coverage | {c}: half-width / error'
+                          for c in checks) + ' |',
+             '|---|---|---|' + '---|' * 4 * len(checks)]
+    misses = []
+    for (aircraft, seed, name), by_check in cells.items():
+        line = f'| {aircraft} | {seed} | {name} |'
+        for c in checks:
+            d = by_check[c]
+            covered = COVERAGE_TARGET[0] <= d.coverage <= COVERAGE_TARGET[1]
+            sharp = d.sharpness <= SHARPNESS_TARGET
+            coverage, sharpness = f'{d.coverage:.3f}', f'{d.sharpness:.2f}'
+            line += (f' {d.truth:.4g} | {d.median_std:.3g} | '
+                     f'{coverage if covered else f"**{coverage}**"} | '
+                     f'{sharpness if sharp else f"**{sharpness}**"} |')
+            if not covered:
+                misses.append(f'{aircraft} {name} {c} coverage {coverage}')
+            if not sharp:
+                misses.append(f'{aircraft} {name} {c} half-width/error {sharpness}')
+        lines.append(line)
+    lines += ['', f'Outside the targets: {"; ".join(misses) or "none"}.']
     return '\n'.join(lines)
 
 

@@ -5,13 +5,76 @@ every sample, so a calibrated interval either holds it on (nearly) every sample 
 coverage saturates at 1 once the interval is wider than the bias. What is asserted is therefore
 the lower bound (at least 80 % of the samples inside ±1.645σ) together with sharpness (median
 half-width at most 4 median absolute errors), which is what keeps a saturated coverage from being
-bought with a uselessly wide interval. The measured table is in docs/results.md.
+bought with a uselessly wide interval. The measured table is in docs/results.md. The shared
+per-derivative figures are checked against Gaussian errors of known σ, where coverage and
+sharpness are analytic.
 """
 
+import math
+
+import numpy as np
 import pytest
 
+from aero_sysid.errors import ConfigError
+from aero_sysid.identification.uncertainty import with_uncertainty
 from aero_sysid.parameters import load_vehicle
-from aero_sysid.studies.calibration import format_table, run_variant
+from aero_sysid.sampling.samples import SampleSet
+from aero_sysid.studies.calibration import (
+    calibrate_flight,
+    derivative_calibration,
+    format_table,
+    run_variant,
+    Z90,
+)
+from aero_sysid.studies.rpv_study import Flight, LINEAR_ALPHA
+
+from model_factories import inputs, OUTPUTS, random_model
+
+N = 20000
+
+
+def test_known_gaussian_errors_give_the_nominal_coverage():
+    rng = np.random.default_rng(7)
+    truth = rng.normal(-1.0, 0.2, N)
+    std = 0.05 * np.exp(rng.normal(0.0, 0.5, N))        # a different known σ on every sample
+    d = derivative_calibration('Cm/alpha', truth + std * rng.normal(size=N), std, truth)
+    # Each sample is inside ±1.645σ with probability 0.90 exactly, so the coverage is
+    # Binomial(N, 0.9) / N with standard error sqrt(0.9 · 0.1 / N) = 0.0021; 4 of them.
+    assert abs(d.coverage - 0.90) <= 4.0 * math.sqrt(0.09 / N), d
+
+
+def test_known_constant_sigma_gives_the_analytic_sharpness():
+    rng = np.random.default_rng(8)
+    truth = np.full(N, 4.9)
+    d = derivative_calibration('CL/alpha', truth + 0.1 * rng.normal(size=N), np.full(N, 0.1),
+                               truth)
+    # The median of |N(0, σ²)| is 0.67449σ, so the half-width over it is 1.6449 / 0.67449 =
+    # 2.4387. The sample median's standard error is 1 / (2 f(m) √N) with f(m) = 2φ(0.67449)/σ
+    # the density of |e| at it: 0.0056σ, 0.82 % relative; 4 of them.
+    median = 0.6744897501960817
+    assert d.sharpness == pytest.approx(Z90 / median, rel=4.0 * 0.0082), d
+    assert d.median_error == pytest.approx(0.1 * median, rel=4.0 * 0.0082), d
+
+
+def _flight(alpha: float) -> Flight:
+    x = inputs(50)
+    x[:, 0] = alpha
+    samples = SampleSet(np.arange(50) * 0.02, x, np.zeros((50, 3)),
+                        ('alpha', 'q_hat', 'airspeed', 'elevator', 'throttle'), OUTPUTS)
+    return Flight('synthetic', samples, x, np.zeros((50, 3)), (('CL', 'alpha'),),
+                  {'CL_alpha': np.full(50, 5.0)}, {})
+
+
+def test_calibrate_flight_refuses_a_model_without_noise_model_or_linear_samples():
+    model = random_model()
+    with pytest.raises(ConfigError, match='synthetic: the model has no noise model'):
+        calibrate_flight(model, _flight(0.05))
+    x = inputs(200, seed=3)
+    training = SampleSet(np.arange(200) * 0.02, x,
+                         np.random.default_rng(4).normal(size=(200, 3)), model.input_names,
+                         model.output_names)
+    with pytest.raises(ConfigError, match='synthetic: no sample with true alpha below'):
+        calibrate_flight(with_uncertainty(model, training), _flight(LINEAR_ALPHA + 0.01))
 
 
 def test_noisy_flight_intervals_hold_the_truth_and_are_sharp(bags, vehicle_file):

@@ -3,6 +3,9 @@
 The fast test flies short pa28 flights (40 s at 50 Hz: the trim, the elevator doublet and
 3-2-1-1, the aileron manoeuvres) and scores the longitudinal group, with α̇̂ among the inputs,
 on the calm flight; the full study (every development aircraft, three seeds) is marked slow.
+The calibration test runs the study's whole path for pa28 on the same flights plus the turbulent
+check flight (both groups, both checks) and checks its shape, not its figures (those are the
+measurement in docs/results.md).
 Without α̇̂ the perfect-label property does not hold in turbulence (measured on pa28, 40 s:
 perfect-label Cm NRMS above the network's): the gusts make α̇ independent of the other inputs,
 so the exact Cm labels carry a Cm_α̇ α̇ term no α̇-free model can fit, and the network fitted to
@@ -29,8 +32,15 @@ SHORT = of.StudyConfig(aircraft=('pa28',), seeds=(0,), duration=40.0, alpha_dot=
 
 
 @pytest.fixture(scope='module')
-def pa28(tmp_path_factory):
+def pa28_folder(tmp_path_factory):
     folder = tmp_path_factory.mktemp('pa28')
+    of.fly_flights('pa28', folder, SHORT)
+    return folder
+
+
+@pytest.fixture(scope='module')
+def pa28(pa28_folder):
+    folder = pa28_folder
     paths = of.fly_flights('pa28', folder, SHORT)
     settings = offline_settings(folder / of.VEHICLE_FILE)
     group = SHORT.group('longitudinal')
@@ -68,6 +78,26 @@ def test_perfect_labels_are_at_least_as_good_as_measured_ones(pa28, coefficient)
     # the same network fitted to them is no worse, up to the seed-to-seed and flight-to-flight
     # movement of a figure, bounded by two standard errors of the network − OLS difference.
     assert perfect <= net + 2.0 * se
+
+
+def test_calibration_scores_every_reported_derivative_on_both_checks(pa28_folder):
+    config = replace(SHORT, calibration=True)
+    scores, calibration, _ = of.run_aircraft('pa28', pa28_folder, config)
+    assert (pa28_folder / 'turbulent').exists()
+    rows = {(c.group, c.check): c for c in calibration}
+    assert sorted(rows) == sorted((g, c) for g in of.GROUPS for c in of.CALIBRATION_CHECKS)
+    for (group, _), row in rows.items():
+        pairs = config.group(group).pairs
+        # One row per reported derivative, in the order the study reports them.
+        assert [d.name for d in row.derivatives] == [f'{c}/{n}' for c, n in pairs]
+        assert {f'{c}_{n}' for c, n in pairs} <= {s.figure for s in scores if s.group == group}
+        assert row.n_samples > 0
+        for d in row.derivatives:
+            assert 0.0 <= d.coverage <= 1.0, d
+            assert d.median_std > 0.0 and d.median_error >= 0.0, d
+    table = of.format_calibration_table(calibration)
+    assert sum(line.startswith('| pa28 | 0 |') for line in table.splitlines()) == sum(
+        len(config.group(g).pairs) for g in of.GROUPS)
 
 
 def test_study_config_and_command_refuse_bad_input(tmp_path, capsys):
