@@ -9,8 +9,10 @@ from typing import Any, Mapping
 from aero_sysid.identification.network import ACTIVATIONS
 from aero_sysid.identification.training import LOSSES, TrainingConfig
 from aero_sysid.parameters import ParameterSpec
+from aero_sysid.sampling.samples import CONTROL_INPUTS, KINEMATIC_INPUTS
 
 _DEFAULT_TRAINING = TrainingConfig()
+_INPUT_NAMES = KINEMATIC_INPUTS + CONTROL_INPUTS
 # Architecture and seed are fixed for a trainer's life (a checkpoint must match them); the
 # optimisation settings may change between two updates.
 TRAINING_SPECS = (
@@ -47,6 +49,9 @@ TRAINING_SPECS = (
     ParameterSpec('training.loss', _DEFAULT_TRAINING.loss, 'training loss', choices=LOSSES),
     ParameterSpec('training.huber_delta', _DEFAULT_TRAINING.huber_delta,
                   'Huber threshold, robust residual standard deviations', minimum=0.0),
+    ParameterSpec('training.mlp_inputs', list(_INPUT_NAMES),
+                  'inputs the MLP may see (default: all); the others enter linearly, one slope '
+                  'each', choices=_INPUT_NAMES, read_only=True),
     ParameterSpec('training.guard_ols', _DEFAULT_TRAINING.guard_ols,
                   'fall back to least squares per coefficient where the network validates '
                   'worse'),
@@ -56,11 +61,14 @@ TRAINING_SPECS = (
 def training_config_from(values: Mapping[str, Any]) -> TrainingConfig:
     """Build the TrainingConfig from the ``training.*`` parameters (its validation names them).
 
-    ``batch_size`` and ``patience`` 0 mean None (full batch, no early stopping).
+    ``batch_size`` and ``patience`` 0 mean None (full batch, no early stopping); ``mlp_inputs``
+    naming every input means None (the MLP sees all).
     """
     prefix = 'training.'
     fields_ = {k[len(prefix):]: v for k, v in values.items() if k.startswith(prefix)}
     fields_['hidden'] = tuple(fields_['hidden'])
     for name in ('batch_size', 'patience'):
         fields_[name] = fields_[name] or None
+    if 'mlp_inputs' in fields_ and set(_INPUT_NAMES) <= set(fields_['mlp_inputs']):
+        fields_['mlp_inputs'] = None                    # every input: the default
     return TrainingConfig.from_mapping(fields_)

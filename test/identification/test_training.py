@@ -343,3 +343,19 @@ def test_mlp_inputs_must_be_names():
     with pytest.raises(ConfigError, match='training.mlp_inputs'):
         TrainingConfig(mlp_inputs='alpha')
     assert TrainingConfig.from_mapping({'mlp_inputs': ['alpha']}).mlp_inputs == ('alpha',)
+
+
+def test_the_trainer_parameter_mlp_inputs(tmp_path):
+    from aero_sysid.identification.training_parameters import training_config_from, TRAINING_SPECS
+    from aero_sysid.parameters import node_values
+
+    def config(text):
+        path = tmp_path / 'p.yaml'
+        path.write_text('/**:\n  ros__parameters:\n' + text)
+        return training_config_from(node_values(path, 'trainer', TRAINING_SPECS))
+
+    assert config('    seed: 0\n').mlp_inputs is None                 # default: every input
+    assert config('    training:\n      mlp_inputs: [alpha, beta]\n').mlp_inputs == ('alpha',
+                                                                                    'beta')
+    with pytest.raises(ConfigError, match='training.mlp_inputs: unknown name.*alpah'):
+        config('    training:\n      mlp_inputs: [alpah]\n')
