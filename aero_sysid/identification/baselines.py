@@ -63,9 +63,15 @@ class OlsModel:
         regressors = np.column_stack([np.ones(n), x])                 # (N, p)
         rw = regressors * w[:, None]
         info = regressors.T @ rw                                      # XᵀWX, (p, p)
-        if np.linalg.cond(info) > 1e12:
+        # Collinearity is judged on the information matrix with unit diagonal: unscaled, the
+        # inputs' units alone (q̂ ~ 1e-4 beside V ~ 100 m/s) put its condition above 1e12.
+        scale = np.sqrt(np.diag(info))
+        if not np.all(scale > 0.0):
             raise ValueError('OLS regressors are collinear (an input is constant or a copy)')
-        d = np.linalg.inv(info)
+        unit = info / np.outer(scale, scale)
+        if np.linalg.cond(unit) > 1e12:
+            raise ValueError('OLS regressors are collinear (an input is constant or a copy)')
+        d = np.linalg.inv(unit) / np.outer(scale, scale)
         theta = (d @ (rw.T @ y)).T                                    # (n_out, p)
         resid = y - regressors @ theta.T                              # (N, n_out)
         dof = n - p

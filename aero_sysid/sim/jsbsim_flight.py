@@ -4,7 +4,11 @@
 schedule of manoeuvres (:func:`default_card`: doublets and 3-2-1-1s on each surface, a steady
 sideslip, throttle steps, multisines on all four controls) with a simple pilot (pitch
 attitude and altitude hold, wings level, yaw damper, airspeed hold on the throttle) adding its
-corrections to the excitation, and samples every stream at ``rate`` Hz on one clock. Optional
+corrections to the excitation at every JSBSim step, and samples every stream at ``rate`` Hz on
+one clock. (A pilot held over each sample interval steps the surfaces at ``rate`` Hz, and the
+instantaneous truth at a sample then misses the actuator's lag within the interval that the
+gyro's motion averages: at 50 Hz the c310's measured Cm read 7 % low against the truth even
+at frequencies below 1 Hz.) Optional
 MIL-F-8785C (Dryden) turbulence is JSBSim's own. :func:`write_flight_bag` writes the result:
 ``imu``, ``odom``, ``air_velocity``, ``controls``, ``thrust`` in the interface frames (base_link
 FLU, world ENU) and the answer key ``truth/coefficients``, ``truth/inputs`` and, when computed,
@@ -283,9 +287,9 @@ def fly(aircraft: str, manoeuvres: Optional[Sequence[Manoeuvre]] = None, *,
             held = jm.flight_snapshot(evaluator, fdm)
             jacobians.append(evaluator.jacobian(row['inputs'], held,
                                                 fdm['position/h-sl-meters']))
-        correction = _pilot(fdm, point, pilot)
-        for k in range(per_sample):
-            _apply(fdm, point, gains, correction + excitation[i * per_sample + k])
+        for k in range(per_sample):   # the pilot acts every step: see the module docstring
+            _apply(fdm, point, gains,
+                   _pilot(fdm, point, pilot) + excitation[i * per_sample + k])
             fdm.run()
     truth = {key: np.stack([r[key] for r in rows]) for key in rows[0]}
     flown = tuple((m.name, float(s), m.duration)

@@ -117,6 +117,13 @@ STEPS = {'alpha': 1e-4, 'beta': 1e-4, 'q_hat': 1e-5, 'p_hat': 1e-5, 'r_hat': 1e-
 _INDEX = {name: i for i, name in enumerate(INPUT_NAMES)}
 
 
+# JSBSim integrator of the body rates: 3 = Adams-Bashforth 2. JSBSim's default (1, rectangular
+# Euler) moves the rates over a step with the moment at the step's start, so the recorded loads
+# led the gyro's motion by half a step (2.5 ms at 200 Hz): A4 Cn_r̂ fitted to the calm flight's
+# measured labels read 0.72 of the truth, 0.96 with Adams-Bashforth 2.
+ROTATIONAL_RATE_INTEGRATOR = 3
+
+
 def root_dir() -> Path:
     """The aircraft/engine/systems data shipped inside the ``jsbsim`` wheel."""
     return Path(jsbsim.get_default_root_dir())
@@ -178,8 +185,11 @@ def load_aircraft(name: str, dt: float = 1.0 / 200.0) -> jsbsim.FGFDMExec:
 
     Loaded from the wheel's data without the configuration's input/output sockets and log
     files. Fuel is frozen so that mass, centre of gravity and inertia stay the vehicle constants.
+    The body rates are integrated by Adams-Bashforth 2 (:data:`ROTATIONAL_RATE_INTEGRATOR`).
     """
-    return _load(name, dt)
+    fdm = _load(name, dt)
+    fdm['simulation/integrator/rate/rotational'] = ROTATIONAL_RATE_INTEGRATOR
+    return fdm
 
 
 def vector(fdm: jsbsim.FGFDMExec, names: Sequence[str]) -> np.ndarray:

@@ -63,6 +63,20 @@ def _monte_carlo(noise, trials=200, n=2000, coloured=True, seed=1):
     return np.std(estimates, axis=0, ddof=1), np.mean(errors, axis=0)
 
 
+def test_ols_fits_inputs_of_very_different_units():
+    # Calm-air flight: q_hat ~ 1e-4 beside an airspeed ~ 100 m/s. The unscaled information
+    # matrix has a condition above 1e12 and was refused as collinear; the fit is well posed.
+    rng = np.random.default_rng(5)
+    x = regressors(rng, 2000)
+    x[:, 1] *= 0.02                                          # q_hat std 8e-5
+    x[:, 2] = 100.0 + ar1(rng, 2000, 0.95, 0.5)              # airspeed (m/s) in place of elevator
+    assert np.linalg.cond(np.column_stack([np.ones(2000), x]).T
+                          @ np.column_stack([np.ones(2000), x])) > 1e12
+    fit = OlsModel.fit(samples(x, truth(x)))
+    # Noise-free affine data: exact to rounding, relative to each column's scale.
+    np.testing.assert_allclose(fit.theta, THETA, rtol=1e-6)
+
+
 def test_standard_errors_match_monte_carlo_with_white_noise():
     def white(rng, n):
         return rng.normal(size=n) * 0.02

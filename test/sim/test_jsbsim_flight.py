@@ -21,7 +21,12 @@ from aero_sysid.sampling.vehicle import Vehicle  # noqa: E402
 from aero_sysid.sim import jsbsim_flight as jf  # noqa: E402
 from aero_sysid.sim import jsbsim_model as jm  # noqa: E402
 from aero_sysid.sim.aerodynamics import INPUT_NAMES  # noqa: E402
-from aero_sysid.sim.excitation import doublet, hold, multisine  # noqa: E402
+from aero_sysid.sim.excitation import (  # noqa: E402
+    doublet,
+    hold,
+    multisine,
+    three_two_one_one,
+)
 from aero_sysid.studies.truth import read_truth  # noqa: E402
 
 AIRCRAFT = 'pa28'
@@ -149,6 +154,59 @@ def test_bag_coefficients_recover_jsbsim_truth(short_flight, tmp_path):
     for name in ('alpha', 'beta', 'airspeed', 'elevator', 'aileron', 'rudder', 'throttle'):
         k = ALL_INPUTS.index(name)
         np.testing.assert_allclose(samples.inputs[:, k], inputs[:, k], atol=1e-9, err_msg=name)
+
+
+def _low_pass(x, width=13):
+    """Zero-phase low-pass: a centred moving average of ``width`` samples applied twice."""
+    kernel = np.ones(width) / width
+    y = np.convolve(np.convolve(x - x.mean(), kernel, 'same'), kernel, 'same')
+    return y[2 * width:-2 * width]
+
+
+def _pilot_card():
+    """Elevator doublet and 3-2-1-1, rudder and aileron doublets (about 17 s, pilot active)."""
+    return [hold(0.5), doublet('elevator', math.radians(2.0), pulse=0.6, settle=1.5),
+            three_two_one_one('elevator', math.radians(2.0), unit=0.3),
+            doublet('rudder', math.radians(3.0), pulse=0.6, settle=1.5),
+            doublet('aileron', math.radians(3.0), pulse=0.6, settle=1.5)]
+
+
+def _labels_and_truth(rate, tmp_path):
+    """The sampler's coefficients of a clean ``rate`` Hz flight and the truth at their stamps."""
+    flight = jf.fly(AIRCRAFT, _pilot_card(), rate=rate, derivatives=False)
+    bag = jf.write_flight_bag(flight, tmp_path / f'rate_{rate:g}')
+    samples = sample_bag(bag, flight.vehicle, CENTRED)
+    truth = read_truth(bag, ('truth/coefficients',))['truth/coefficients']
+    return samples, truth.values[truth.index_at(samples.stamps)]
+
+
+def test_moment_labels_are_in_time_with_the_truth(tmp_path):
+    # Every JSBSim step recorded (200 Hz): the sampler's moment coefficients fitted as
+    # a·truth + b·d(truth)/dt; b/a is how far the labels lead the truth. JSBSim's default
+    # rectangular Euler on the body rates gave -2.50 ms (half a step); Adams-Bashforth 2 gives
+    # 0.03 ms. 0.5 ms (a fifth of the half step) leaves room for the differentiator's error.
+    samples, expected = _labels_and_truth(200.0, tmp_path)
+    for name in ('Cm', 'Cl', 'Cn'):
+        k = ALL_COEFFICIENTS.index(name)
+        true = expected[:, k]
+        design = np.column_stack([np.ones_like(true), true, np.gradient(true, samples.stamps)])
+        _, gain, rate = np.linalg.lstsq(design, samples.coefficients[:, k], rcond=None)[0]
+        assert abs(rate / gain) < 0.5e-3, (name, rate / gain)
+
+
+def test_slow_moment_labels_match_the_truth_at_fifty_hertz(tmp_path):
+    # At 50 Hz the sampler's moment coefficients (gyro differentiated) and JSBSim's recorded
+    # loads differ at high frequency (the differentiator's band); below 1 Hz (the same 0.5 s
+    # low-pass on both) they must agree, since d/dt commutes with the filter. A pilot held over
+    # each sample stepped the surfaces at 50 Hz, and the truth sampled at the end of a step
+    # missed the actuator lag the motion integrates: Cm read 2.7 % low here (c310: 7 %). Left:
+    # the 5-point differentiator's gain error below 1 Hz, under 0.2 % on this card; 1 % allows
+    # for the math kernels and the card.
+    samples, expected = _labels_and_truth(50.0, tmp_path)
+    for name in ('Cm', 'Cl', 'Cn'):
+        k = ALL_COEFFICIENTS.index(name)
+        measured, true = _low_pass(samples.coefficients[:, k]), _low_pass(expected[:, k])
+        assert np.dot(measured, true) / np.dot(true, true) == pytest.approx(1.0, abs=0.01), name
 
 
 def test_truth_derivatives_agree_with_a_least_squares_fit(short_flight):
