@@ -24,7 +24,7 @@ from aero_sysid.estimation.estimator import derivative_verdicts
 from aero_sysid.identification.checkpoint import check_model_output, save_model
 from aero_sysid.identification.training import fit_model, TrainingConfig
 from aero_sysid.identification.training_parameters import training_config_from, TRAINING_SPECS
-from aero_sysid.identification.uncertainty import with_uncertainty
+from aero_sysid.identification.uncertainty import slope_disagreements, with_uncertainty
 from aero_sysid.messages.topics import add_topic_arguments, topic_names
 from aero_sysid.parameters import node_values
 from aero_sysid.sampling.samples import AXES, CONTROL_INPUTS, KINEMATIC_INPUTS, SampleSet
@@ -109,4 +109,11 @@ def run(args: argparse.Namespace) -> int:
     print('aero-sysid fit: derivatives at the median condition, ±2σ:')
     for line in derivative_verdicts(model, samples.select(model.input_names).inputs):
         print(f'  {line}')
+    try:
+        disagreements = slope_disagreements(model, samples)
+    except ValueError as exc:
+        disagreements = []
+        print(f'aero-sysid fit: no slope check against least squares ({exc})')
+    for d in disagreements:
+        print(f'aero-sysid fit: WARNING {d.describe()}')
     return 0

@@ -188,3 +188,71 @@ class UncertainModel:
         return (y.mean(axis=0), jac.mean(axis=0),
                 np.sqrt(y.var(axis=0, ddof=self._ddof) + floor_y),
                 np.sqrt(jac.var(axis=0, ddof=self._ddof) + self._floor_j))
+
+
+# A network slope "disagrees" with least squares when its flight mean differs from the OLS slope
+# by more than both of these: Z_DISAGREE Cramér–Rao standard errors (not chance) and
+# REL_DISAGREE of the OLS slope (not a small nonlinear correction). Measured (flight-mean slope
+# against OLS): the shipped clean and turbulent flights 0.1-8 %; JSBSim aircraft fitted on a
+# calm-air card, where α, V and q̂ move together, 27-210 % (T37 CL_α 2.2 against 4.3); the
+# stall flights 47-550 % (OLS is the one that is wrong there).
+Z_DISAGREE = 3.0
+REL_DISAGREE = 0.25
+
+
+@dataclass(frozen=True)
+class SlopeDisagreement:
+    """A derivative whose flight-mean network slope and OLS slope differ (see above).
+
+    ``coefficient``/``input``: names; ``network``: the mean over the samples of the network's
+    derivative; ``ols`` ± ``ols_std``: the least-squares slope and its Cramér–Rao standard error;
+    ``partner``/``correlation``: the other input most correlated with ``input`` on the samples
+    ('' and 0 for a one-input model).
+    """
+
+    coefficient: str
+    input: str
+    network: float
+    ols: float
+    ols_std: float
+    partner: str
+    correlation: float
+
+    def describe(self) -> str:
+        """One line for a report."""
+        why = (f' ({self.input} moves with {self.partner}, r = {self.correlation:+.2f})'
+               if self.partner else '')
+        return (f'{self.coefficient}/{self.input}: network and least squares disagree (flight '
+                f'mean {self.network:+.4g} against {self.ols:+.4g} ± {2 * self.ols_std:.2g}): '
+                f'nonlinear aerodynamics, or a slope this flight does not determine{why}')
+
+
+def slope_disagreements(model: AeroModel, samples: SampleSet) -> list[SlopeDisagreement]:
+    """The derivatives of ``model`` whose flight-mean slope on ``samples`` departs from OLS's.
+
+    ``samples``: time-ordered, with the model's inputs and coefficients (selected by name; rows
+    with a non-finite value dropped).
+
+    Raises:
+        ValueError: as :meth:`OlsModel.fit`.
+    """
+    s = samples.select(model.input_names, model.output_names)
+    s = s.subset(np.isfinite(s.inputs).all(axis=1) & np.isfinite(s.coefficients).all(axis=1))
+    ols = OlsModel.fit(s)
+    _, jac = model.evaluate(s.inputs)
+    mean = jac.mean(axis=0)                                               # (n_out, n_in)
+    std = np.sqrt(np.diagonal(ols.covariance, axis1=1, axis2=2))[:, 1:]   # (n_out, n_in)
+    slope = ols.theta[:, 1:]
+    corr = np.atleast_2d(np.corrcoef(s.inputs.T))
+    out = []
+    for o, c in enumerate(model.output_names):
+        for i, n in enumerate(model.input_names):
+            gap = abs(mean[o, i] - slope[o, i])
+            if gap <= Z_DISAGREE * std[o, i] or gap <= REL_DISAGREE * abs(slope[o, i]):
+                continue
+            r = np.where(np.arange(len(corr)) == i, 0.0, np.nan_to_num(corr[i]))
+            j = int(np.argmax(np.abs(r)))
+            partner = model.input_names[j] if j != i else ''
+            out.append(SlopeDisagreement(c, n, float(mean[o, i]), float(slope[o, i]),
+                                         float(std[o, i]), partner, float(r[j])))
+    return out

@@ -24,6 +24,7 @@ from aero_sysid.identification.uncertainty import (
     input_noise_variance,
     METADATA_KEY,
     NoiseModel,
+    slope_disagreements,
     UncertainModel,
     with_uncertainty,
 )
@@ -190,3 +191,32 @@ def test_a_yaw_damper_in_the_loop_flags_the_yaw_derivatives_instead_of_reporting
     assert {'Cn/r_hat', 'Cn/rudder'} <= set(flagged[True])
     assert 'Cl/p_hat' not in flagged[True] and 'Cn/beta' not in flagged[True]
     assert flagged[False] == ()
+
+
+def test_slope_disagreements_name_the_nonlinear_slope_with_both_means():
+    """CL = α⁶ over uniform α on [0, 1]: the mean slope is f(1) − f(0) = 1, OLS's is 9/14.
+
+    OLS's slope of x⁶ on U[0, 1] is Cov(x, x⁶)/Var(x) = (1/8 − 1/14)·12 = 9/14 = 0.643; the
+    network's mean derivative is its own f(1) − f(0). Cm is linear and must not be named.
+    """
+    from dataclasses import replace as dc_replace
+
+    from aero_sysid.identification.training import fit_model, TrainingConfig
+
+    n = 2000
+    rng = np.random.default_rng(5)
+    alpha = rng.permutation(np.linspace(0.0, 1.0, n))
+    q_hat, elevator = rng.uniform(-1.0, 1.0, size=(2, n))
+    x = np.column_stack([alpha, q_hat, elevator])
+    y = np.column_stack([alpha ** 6, 0.5 * q_hat - elevator]) + rng.normal(size=(n, 2)) * 1e-3
+    data = SampleSet(np.arange(n) * 0.02, x, y, ('alpha', 'q_hat', 'elevator'), ('CL', 'Cm'))
+    model, _ = fit_model(data, dc_replace(TrainingConfig(hidden=(24, 24), ensemble=1),
+                                          max_epochs=1500, patience=None))
+    found = slope_disagreements(model, data)
+    assert [(d.coefficient, d.input) for d in found] == [('CL', 'alpha')]
+    d = found[0]
+    # OLS on the sampled grid: 9/14 up to the grid's O(1/n) and the noise's ~1e-4.
+    assert d.ols == pytest.approx(9 / 14, abs=2e-3)
+    # The network's f(1) − f(0): the fit's end-point errors, a few % of x⁶'s range measured.
+    assert d.network == pytest.approx(1.0, abs=0.1)
+    assert 'network and least squares disagree' in d.describe()
