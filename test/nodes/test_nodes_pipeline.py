@@ -9,6 +9,7 @@
 - A backward /clock jump resetting the sampler; /diagnostics without model or input.
 """
 
+from dataclasses import replace
 from pathlib import Path
 import subprocess
 import threading
@@ -298,6 +299,12 @@ def test_sampler_node_publishes_the_offline_samples(flight, context):
 def test_trainer_publishes_checkpoints_and_resumes(flight, context, tmp_path):
     vehicle = load_vehicle(PARAMS)
     samples = sample_bag(flight['bag'], vehicle, SamplerConfig())
+    # The throttle held at one setting, as on a glide: no noise model can be fitted
+    # (the regressors are collinear), which the trainer must say and survive.
+    inputs = samples.inputs.copy()
+    throttle = samples.input_names.index('throttle')
+    inputs[:, throttle] = inputs[0, throttle]
+    samples = replace(samples, inputs=inputs)
     checkpoint = tmp_path / 'trainer.pt'
     overrides = [Parameter('min_samples', value=100), Parameter('update_period', value=0.1),
                  Parameter('time_budget', value=0.2), Parameter('checkpoint',
@@ -323,8 +330,7 @@ def test_trainer_publishes_checkpoints_and_resumes(flight, context, tmp_path):
         driver.node.destroy_node()
     saved = load_model(checkpoint)
     assert saved.version >= 1
-    # This flight holds the throttle constant, so no noise model can be fitted (collinear
-    # regressors): the trainer says so once and still publishes the model, with σ = NaN.
+    # The trainer said so and still published the model, with σ = NaN.
     assert UncertainModel(saved).noise is None
     assert trainer._health.counts['no_uncertainty'] >= 1
 
