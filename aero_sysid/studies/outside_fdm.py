@@ -12,7 +12,8 @@ scored against JSBSim's own truth at the true state.
 
 Two groups (:data:`GROUPS`) are fitted separately: longitudinal (CL, CD, Cm over α, q̂, V, δe,
 δt, optionally α̇̂) and lateral (CY, Cl, Cn over β, p̂, r̂, δa, δr, and α: the lateral
-derivatives change with α, and the linear region is where α < 10°). Figures: coefficient NRMS
+derivatives change with α, and the linear region is where α < 10°), each with the inputs its
+MLP sees (:attr:`Group.mlp_inputs`; the others enter linearly). Figures: coefficient NRMS
 on ``calm``, and per linear-region derivative (α < 10°) the median absolute and relative error
 against the reference (longitudinal without α̇̂: the quasi-steady reference of
 :func:`~aero_sysid.studies.rpv_study.quasi_steady_derivatives`; otherwise the recorded
@@ -44,7 +45,7 @@ from aero_sysid.commands.samples import offline_settings, OfflineSettings
 from aero_sysid.errors import BagError, ConfigError
 from aero_sysid.identification.baselines import OlsModel
 from aero_sysid.identification.model import AeroModel
-from aero_sysid.identification.training import fit_model, TrainingConfig
+from aero_sysid.identification.training import fit_model, linear_inputs, TrainingConfig
 from aero_sysid.identification.uncertainty import with_uncertainty
 from aero_sysid.sampling.sampler import sample_bag
 from aero_sysid.sampling.samples import KINEMATIC_INPUTS, SampleSet
@@ -97,20 +98,43 @@ CALIBRATION_CHECKS = {'clean': 'calm', 'turbulent': 'turbulent'}    # check → 
 
 @dataclass(frozen=True)
 class Group:
-    """Model inputs, coefficients and the assessed (coefficient, input) derivatives."""
+    """Model inputs, coefficients and the assessed (coefficient, input) derivatives.
+
+    ``mlp_inputs``: the inputs the network's MLP sees in this group (the others enter through
+    its linear path only, see ``TrainingConfig.mlp_inputs``); None: the study's training
+    setting.
+    """
 
     inputs: tuple[str, ...]
     coefficients: tuple[str, ...]
     pairs: tuple[tuple[str, str], ...]
+    mlp_inputs: Optional[tuple[str, ...]] = None
+
+    def training(self, config: TrainingConfig) -> TrainingConfig:
+        """``config`` with this group's MLP inputs, where it sets them."""
+        if self.mlp_inputs is None:
+            return config
+        return replace(config, mlp_inputs=self.mlp_inputs)
+
+    def mlp_names(self, config: TrainingConfig) -> list[str]:
+        """The inputs of this group the MLP sees under ``config``."""
+        hidden = linear_inputs(self.inputs, self.training(config))
+        return [n for i, n in enumerate(self.inputs) if i not in hidden]
 
 
 GROUPS = {
     'longitudinal': Group(('alpha', 'q_hat', 'airspeed', 'elevator', 'throttle'),
                           ('CL', 'CD', 'Cm'),
                           (('CL', 'alpha'), ('Cm', 'alpha'), ('Cm', 'q_hat'), ('Cm', 'elevator'))),
+    # The lateral MLP sees α and β only: p̂ and r̂ enter linearly too. With them in the MLP
+    # (seeds 0-2, network / OLS error where two or more seeds lose by more than the standard
+    # error) 8 lateral figures lost, up to c310 Cn_r̂ 1.32x and pa28 Cl_p̂ 1.16x; with them
+    # linear 7, none beyond 1.04x, and c310 Cn_r̂ 0.95x. The same choice on the longitudinal
+    # group (MLP α, V) lost 3 figures there that the kinematic set does not (c310 CL 1.08x,
+    # 737 Cm 1.03x, Cm_q̂ 1.00x), so q̂ stays in its MLP.
     'lateral': Group(('alpha', 'beta', 'p_hat', 'r_hat', 'aileron', 'rudder'), ('CY', 'Cl', 'Cn'),
                      (('Cl', 'p_hat'), ('Cl', 'aileron'), ('Cn', 'r_hat'), ('Cn', 'beta'),
-                      ('Cn', 'rudder'))),
+                      ('Cn', 'rudder')), mlp_inputs=('alpha', 'beta')),
 }
 # The network of the RPV study (32x32, weight decay 1e-5, three members); early stopping after
 # 100 stale epochs keeps a 100 s, 50 Hz flight's fit well inside a minute on one core.
@@ -165,6 +189,7 @@ class StudyConfig:
                 'duration_s': self.duration, 'rate_hz': self.rate,
                 'training': self.training.to_dict(), 'guard': self.guard,
                 'alpha_dot': self.alpha_dot, 'calibration': self.calibration,
+                'mlp_inputs': {n: self.group(n).mlp_names(self.training) for n in GROUPS},
                 'flights': {n: vars(s) for n, s in self.flights.items()}}
 
 
@@ -322,7 +347,7 @@ def run_aircraft(aircraft: str, folder: Path, config: StudyConfig, *,
                    for c, f in CALIBRATION_CHECKS.items()} if config.calibration else {})
         ols = OlsModel.fit(samples)
         for seed in config.seeds:
-            training = replace(config.training, seed=seed)
+            training = replace(group.training(config.training), seed=seed)
             start = time.perf_counter()
             network, report = fit_model(samples, training, validation=validation)
             seconds = time.perf_counter() - start

@@ -14,6 +14,7 @@ them spends its capacity on it.
 
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 pytest.importorskip('jsbsim', reason='jsbsim (requirements.txt) is not installed')
@@ -98,6 +99,31 @@ def test_calibration_scores_every_reported_derivative_on_both_checks(pa28_folder
     table = of.format_calibration_table(calibration)
     assert sum(line.startswith('| pa28 | 0 |') for line in table.splitlines()) == sum(
         len(config.group(g).pairs) for g in of.GROUPS)
+
+
+def test_lateral_rates_and_controls_enter_the_network_linearly(pa28_folder):
+    group = SHORT.group('lateral')
+    paths = of.fly_flights('pa28', pa28_folder, SHORT)
+    settings = offline_settings(pa28_folder / of.VEHICLE_FILE)
+    samples, _ = of.training_samples(paths['train'], settings, group)
+    # Without the guard, so that the MLP is in every output (on this short flight the guard
+    # hands all three back to OLS, and the test would hold for any MLP inputs).
+    network, _ = fit_model(samples, replace(group.training(SHORT.training), guard_ols=False))
+    check = of.check_flight(paths['calm'], settings, group)
+    _, jacobian = network.evaluate(check.samples.inputs)
+    names = list(samples.input_names)
+    for c, n in (('Cl', 'p_hat'), ('Cl', 'aileron'), ('Cn', 'r_hat'), ('Cn', 'rudder')):
+        column = jacobian[:, samples.coefficient_names.index(c), names.index(n)]
+        # Hidden from the MLP, the input has one slope for the whole flight: the MLP's weights
+        # from it are exactly zero, so the derivative is the linear path's slope at every
+        # sample up to the rounding of the scalers (~1e-15 relative; 1e-12 with margin).
+        np.testing.assert_allclose(column, column[0], rtol=1e-12)
+    # β is in the MLP: its derivative moves along the flight by more than rounding.
+    cn_beta = jacobian[:, samples.coefficient_names.index('Cn'), names.index('beta')]
+    assert np.std(cn_beta) > 1e-6 * np.abs(np.mean(cn_beta))
+    assert SHORT.to_dict()['mlp_inputs'] == {'longitudinal': ['alpha', 'q_hat', 'airspeed',
+                                                              'alpha_dot_hat'],
+                                             'lateral': ['alpha', 'beta']}
 
 
 def test_study_config_and_command_refuse_bad_input(tmp_path, capsys):
