@@ -42,6 +42,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              '(default) or on time blocks of the training flight')
     parser.add_argument('--alpha-dot', action='store_true',
                         help='add alpha_dot_hat to the longitudinal inputs')
+    parser.add_argument('--training-turbulence', default=default.training_turbulence,
+                        metavar='LEVEL',
+                        help='turbulence of the training and validation flights: none (a '
+                             'calm-air flight test), light, moderate (default) or severe')
     parser.add_argument('--calibration', action='store_true',
                         help='also fly a turbulent check flight and score the coverage of the '
                              "networks' 90%% intervals on it and on the calm flight")
@@ -54,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f'--out {out} exists and is not a folder')
     config = StudyConfig(aircraft=tuple(args.aircraft), seeds=tuple(args.seeds),
                          guard=args.guard, alpha_dot=args.alpha_dot,
-                         calibration=args.calibration)
+                         calibration=args.calibration,
+                         training_turbulence=args.training_turbulence)
 
     def progress(line: str) -> None:
         print(f'outside-fdm: {line}', flush=True)

@@ -18,6 +18,14 @@ Two parts, added as variances:
   (diagonal) and slopes β. Σ_n is measured from the samples (:func:`input_noise_variance`) and
   |b| is added as one more standard deviation. On the shipped noisy flights this bias, not the
   label noise, is most of the derivative error (Cm_q̂: predicted 0.40, measured 0.42).
+- Model disagreement (derivatives only): where the network's flight-mean slope and the OLS
+  slope on the same samples differ by more than :data:`Z_DISAGREE` Cramér–Rao standard errors
+  and :data:`REL_DISAGREE` of the OLS slope (:func:`slope_disagreements`), their difference is
+  added as one more standard deviation. Two fits of the same data that disagree that much say
+  that the flight does not fix the slope on its own (inputs that move together let the MLP
+  trade one slope for another), or that it is nonlinear (then OLS is the one that is wrong,
+  and the σ is conservative). Measured on JSBSim's pa28 fitted on a calm-air card: network
+  CL_α 0.28 against a truth of 5.9, σ 0.2 without this term, 2.9 with it (flagged).
 
 The noise model is computed once from the training samples (:func:`with_uncertainty`) and kept
 in the model's metadata under :data:`METADATA_KEY`, so it travels in the checkpoint (inside the
@@ -50,19 +58,23 @@ class NoiseModel:
     ``covariance`` (n_out, 1 + n_in, 1 + n_in): per coefficient, the coloured-residual covariance
     of the local linear parameters [C_0, C_x...] (bias first, inputs in model order);
     ``residual_std`` (n_out,): the training residuals' standard deviation; ``slope_bias``
-    (n_out, n_in): the errors-in-variables bias b of each slope; ``n_samples``.
+    (n_out, n_in): the errors-in-variables bias b of each slope; ``n_samples``;
+    ``disagreement`` (n_out, n_in): the model-disagreement term of each slope (0 where the
+    network and OLS agree; all 0 in a noise model written before the term existed).
     """
 
     covariance: np.ndarray
     residual_std: np.ndarray
     slope_bias: np.ndarray
     n_samples: int
+    disagreement: np.ndarray
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able form (stored in the model's metadata)."""
         return {'covariance': self.covariance.tolist(),
                 'residual_std': self.residual_std.tolist(),
-                'slope_bias': self.slope_bias.tolist(), 'n_samples': self.n_samples}
+                'slope_bias': self.slope_bias.tolist(), 'n_samples': self.n_samples,
+                'disagreement': self.disagreement.tolist()}
 
     @classmethod
     def from_model(cls, model: AeroModel) -> Optional['NoiseModel']:
@@ -76,16 +88,18 @@ class NoiseModel:
             std = np.asarray(d['residual_std'], dtype=float)
             bias = np.asarray(d['slope_bias'], dtype=float)
             count = int(d['n_samples'])
+            gap = np.asarray(d.get('disagreement', np.zeros((n_out, n_in))), dtype=float)
         except (KeyError, TypeError, ValueError):
             return None
         if (cov.shape != (n_out, n_in + 1, n_in + 1) or std.shape != (n_out,)
-                or bias.shape != (n_out, n_in)):
+                or bias.shape != (n_out, n_in) or gap.shape != (n_out, n_in)):
             return None
-        return cls(cov, std, bias, count)
+        return cls(cov, std, bias, count, gap)
 
     def derivative_variance(self) -> np.ndarray:
-        """The floor's variance of every derivative (n_out, n_in): Cramér–Rao plus bias²."""
-        return np.diagonal(self.covariance, axis1=1, axis2=2)[:, 1:] + self.slope_bias ** 2
+        """The floor's variance of every derivative (n_out, n_in): Cramér–Rao, bias², gap²."""
+        return (np.diagonal(self.covariance, axis1=1, axis2=2)[:, 1:] + self.slope_bias ** 2
+                + self.disagreement ** 2)
 
 
 # Lag (samples) of the differences that measure input noise: the sampler's interpolation
@@ -110,6 +124,37 @@ def input_noise_variance(inputs: np.ndarray, lag: int = NOISE_LAG) -> np.ndarray
     return (1.4826 * mad) ** 2 / 6.0
 
 
+# A network slope "disagrees" with least squares when its flight mean differs from the OLS slope
+# by more than both of these: Z_DISAGREE Cramér–Rao standard errors (not chance) and
+# REL_DISAGREE of the OLS slope (not a small nonlinear correction). Measured (flight-mean slope
+# against OLS): the shipped clean and turbulent flights 0.1-8 %; JSBSim aircraft fitted on a
+# calm-air card, where α, V and q̂ move together, 27-210 % (T37 CL_α 2.2 against 4.3); the
+# stall flights 47-550 % (OLS is the one that is wrong there).
+Z_DISAGREE = 3.0
+REL_DISAGREE = 0.25
+
+
+def _slope_check(model: AeroModel, s: SampleSet) -> tuple[np.ndarray, OlsModel, np.ndarray]:
+    """Flight-mean network slopes, the OLS fit and where the two disagree, on samples ``s``.
+
+    Returns the network's mean derivative over ``s`` (n_out, n_in), the OLS fit of ``s`` and a
+    (n_out, n_in) bool array, True where the two slopes differ by more than
+    :data:`Z_DISAGREE` standard errors and :data:`REL_DISAGREE` of the OLS slope.
+    """
+    ols = OlsModel.fit(s)
+    _, jac = model.evaluate(s.inputs)
+    mean = jac.mean(axis=0)
+    std = np.sqrt(np.diagonal(ols.covariance, axis1=1, axis2=2))[:, 1:]
+    gap = np.abs(mean - ols.theta[:, 1:])
+    return mean, ols, (gap > Z_DISAGREE * std) & (gap > REL_DISAGREE * np.abs(ols.theta[:, 1:]))
+
+
+def _model_samples(model: AeroModel, samples: SampleSet) -> SampleSet:
+    """The model's inputs and coefficients of ``samples``, rows with a non-finite value dropped."""
+    s = samples.select(model.input_names, model.output_names)
+    return s.subset(np.isfinite(s.inputs).all(axis=1) & np.isfinite(s.coefficients).all(axis=1))
+
+
 def noise_model(model: AeroModel, samples: SampleSet) -> NoiseModel:
     """The noise model of ``model`` from its training ``samples`` (time-ordered, sampler rate).
 
@@ -119,16 +164,17 @@ def noise_model(model: AeroModel, samples: SampleSet) -> NoiseModel:
         ValueError: as :meth:`OlsModel.fit` (too few samples, non-finite values, collinear
             inputs), or the samples are not the model's inputs and coefficients.
     """
-    s = samples.select(model.input_names, model.output_names)
-    s = s.subset(np.isfinite(s.inputs).all(axis=1) & np.isfinite(s.coefficients).all(axis=1))
+    s = _model_samples(model, samples)
     residuals = s.coefficients - model.predict(s.inputs)
     fit = OlsModel.fit(SampleSet(s.stamps, s.inputs, residuals, s.input_names,
                                  s.coefficient_names, s.weights))
-    slopes = OlsModel.fit(s, coloured=False).theta[:, 1:]                # β (n_out, n_in)
+    mean, ols, disagree = _slope_check(model, s)
+    slopes = ols.theta[:, 1:]                                             # β (n_out, n_in)
     centred = s.inputs - s.inputs.mean(axis=0)
     spread = centred.T @ centred / len(s)                                 # X̃ᵀX̃/N
     bias = -np.linalg.solve(spread, input_noise_variance(s.inputs)[:, None] * slopes.T).T
-    return NoiseModel(fit.covariance, fit.residual_std, bias, len(s))
+    gap = np.where(disagree, np.abs(mean - slopes), 0.0)
+    return NoiseModel(fit.covariance, fit.residual_std, bias, len(s), gap)
 
 
 def with_uncertainty(model: AeroModel, samples: SampleSet) -> AeroModel:
@@ -190,16 +236,6 @@ class UncertainModel:
                 np.sqrt(jac.var(axis=0, ddof=self._ddof) + self._floor_j))
 
 
-# A network slope "disagrees" with least squares when its flight mean differs from the OLS slope
-# by more than both of these: Z_DISAGREE Cramér–Rao standard errors (not chance) and
-# REL_DISAGREE of the OLS slope (not a small nonlinear correction). Measured (flight-mean slope
-# against OLS): the shipped clean and turbulent flights 0.1-8 %; JSBSim aircraft fitted on a
-# calm-air card, where α, V and q̂ move together, 27-210 % (T37 CL_α 2.2 against 4.3); the
-# stall flights 47-550 % (OLS is the one that is wrong there).
-Z_DISAGREE = 3.0
-REL_DISAGREE = 0.25
-
-
 @dataclass(frozen=True)
 class SlopeDisagreement:
     """A derivative whose flight-mean network slope and OLS slope differ (see above).
@@ -236,19 +272,15 @@ def slope_disagreements(model: AeroModel, samples: SampleSet) -> list[SlopeDisag
     Raises:
         ValueError: as :meth:`OlsModel.fit`.
     """
-    s = samples.select(model.input_names, model.output_names)
-    s = s.subset(np.isfinite(s.inputs).all(axis=1) & np.isfinite(s.coefficients).all(axis=1))
-    ols = OlsModel.fit(s)
-    _, jac = model.evaluate(s.inputs)
-    mean = jac.mean(axis=0)                                               # (n_out, n_in)
+    s = _model_samples(model, samples)
+    mean, ols, disagree = _slope_check(model, s)
     std = np.sqrt(np.diagonal(ols.covariance, axis1=1, axis2=2))[:, 1:]   # (n_out, n_in)
     slope = ols.theta[:, 1:]
     corr = np.atleast_2d(np.corrcoef(s.inputs.T))
     out = []
     for o, c in enumerate(model.output_names):
         for i, n in enumerate(model.input_names):
-            gap = abs(mean[o, i] - slope[o, i])
-            if gap <= Z_DISAGREE * std[o, i] or gap <= REL_DISAGREE * abs(slope[o, i]):
+            if not disagree[o, i]:
                 continue
             r = np.where(np.arange(len(corr)) == i, 0.0, np.nan_to_num(corr[i]))
             j = int(np.argmax(np.abs(r)))

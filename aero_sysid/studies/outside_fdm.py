@@ -93,6 +93,7 @@ FLIGHTS = {'train': FlightSpec('realistic', 'moderate', 1, False),
            'calm': FlightSpec('none', 'none', 2, True)}
 # The calibration's turbulent check flight, flown only with ``StudyConfig.calibration``.
 TURBULENT = FlightSpec('realistic', 'moderate', 4, True)
+TRAINING_FLIGHTS = ('train', 'validation')    # flown at StudyConfig.training_turbulence
 CALIBRATION_CHECKS = {'clean': 'calm', 'turbulent': 'turbulent'}    # check → flight
 
 
@@ -154,6 +155,10 @@ class StudyConfig:
     ``guard``: 'flight' (validate on the separate ``validation`` flight) or 'blocks' (time
     blocks of the training flight). ``alpha_dot``: add α̇̂ to the longitudinal inputs.
     ``calibration``: also fly :data:`TURBULENT` and score the networks' σ (module docstring).
+    ``training_turbulence``: the turbulence of the ``train`` and ``validation`` flights (a
+    level of :data:`~aero_sysid.sim.jsbsim_flight.TURBULENCE`; 'none' is a calm-air flight
+    test). Flights other than 'moderate' are kept as ``train_<level>`` and
+    ``validation_<level>``, so one flight folder serves every level.
     """
 
     aircraft: tuple[str, ...] = ('pa28', 'c310', '737', 'T37', 'A4', 'DHC6', 'J3Cub')
@@ -164,6 +169,7 @@ class StudyConfig:
     guard: str = 'flight'
     alpha_dot: bool = False
     calibration: bool = False
+    training_turbulence: str = 'moderate'
 
     def __post_init__(self) -> None:
         if self.guard not in ('flight', 'blocks'):
@@ -180,8 +186,20 @@ class StudyConfig:
 
     @property
     def flights(self) -> dict[str, FlightSpec]:
-        """The flights to fly: :data:`FLIGHTS`, and :data:`TURBULENT` with ``calibration``."""
-        return {**FLIGHTS, 'turbulent': TURBULENT} if self.calibration else dict(FLIGHTS)
+        """The flights to fly: :data:`FLIGHTS`, and :data:`TURBULENT` with ``calibration``.
+
+        The training pair (:data:`TRAINING_FLIGHTS`) is flown at ``training_turbulence``.
+        """
+        flights = {name: (replace(spec, turbulence=self.training_turbulence)
+                          if name in TRAINING_FLIGHTS else spec)
+                   for name, spec in FLIGHTS.items()}
+        return {**flights, 'turbulent': TURBULENT} if self.calibration else flights
+
+    def flight_file(self, name: str) -> str:
+        """The bag name of flight ``name`` in an aircraft's flight folder."""
+        if name in TRAINING_FLIGHTS and self.training_turbulence != 'moderate':
+            return f'{name}_{self.training_turbulence}'
+        return name
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able form."""
@@ -189,6 +207,7 @@ class StudyConfig:
                 'duration_s': self.duration, 'rate_hz': self.rate,
                 'training': self.training.to_dict(), 'guard': self.guard,
                 'alpha_dot': self.alpha_dot, 'calibration': self.calibration,
+                'training_turbulence': self.training_turbulence,
                 'mlp_inputs': {n: self.group(n).mlp_names(self.training) for n in GROUPS},
                 'flights': {n: vars(s) for n, s in self.flights.items()}}
 
@@ -199,10 +218,13 @@ def fly_flights(aircraft: str, folder: Path, config: StudyConfig, *,
     from aero_sysid.sim import jsbsim_flight, jsbsim_model  # jsbsim only when flying
 
     jsbsim_model.check_aircraft(aircraft)
+    if config.training_turbulence not in jsbsim_flight.TURBULENCE:
+        raise ConfigError(f'training turbulence {config.training_turbulence!r} unknown '
+                          f'(choose from {", ".join(jsbsim_flight.TURBULENCE)})')
     folder.mkdir(parents=True, exist_ok=True)
     paths = {}
     for name, spec in config.flights.items():
-        path = folder / name
+        path = folder / config.flight_file(name)
         if not path.exists():
             start = time.perf_counter()
             flight = jsbsim_flight.fly(aircraft, duration=config.duration, rate=config.rate,

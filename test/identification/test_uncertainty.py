@@ -9,6 +9,7 @@
 - A flight that holds the elevator: Cm/elevator is flagged not identifiable, Cm/alpha is not.
 - A yaw damper in the loop (rudder tied to yaw rate): the yaw derivatives come out flagged, not
   reported with confidence; with the rudder free they are identified.
+- A slope where the network and OLS disagree carries their difference in its σ.
 """
 
 import numpy as np
@@ -65,7 +66,7 @@ def _flight(n: int = 4000, *, elevator_held: bool = False, seed: int = 3) -> Sam
 
 def test_member_outputs_and_jacobians_match_autograd_and_the_merged_mean():
     model = random_model((8, 6), 'tanh', members=3, seed=4)
-    noise = NoiseModel(np.zeros((3, 6, 6)), np.zeros(3), np.zeros((3, 5)), 1)
+    noise = NoiseModel(np.zeros((3, 6, 6)), np.zeros(3), np.zeros((3, 5)), 1, np.zeros((3, 5)))
     um = UncertainModel(model.with_metadata(**{METADATA_KEY: noise.to_dict()}))
     x = inputs(5, seed=2)
     net, cfg = model.network(), model.config
@@ -220,3 +221,21 @@ def test_slope_disagreements_name_the_nonlinear_slope_with_both_means():
     # The network's f(1) − f(0): the fit's end-point errors, a few % of x⁶'s range measured.
     assert d.network == pytest.approx(1.0, abs=0.1)
     assert 'network and least squares disagree' in d.describe()
+    # The disagreement is part of the σ of that derivative, and of no other: the two fits of
+    # the same samples differ by |network − OLS|, so neither slope is known better than that.
+    model = with_uncertainty(model, data)
+    noise = NoiseModel.from_model(model)
+    gap = np.zeros((2, 3))
+    gap[0, 0] = abs(d.network - d.ols)
+    np.testing.assert_array_equal(noise.disagreement == 0.0, gap == 0.0)
+    np.testing.assert_allclose(noise.disagreement, gap, rtol=1e-12)  # the same two means
+    # A noise model written before the term existed reads as no disagreement.
+    old = {k: v for k, v in noise.to_dict().items() if k != 'disagreement'}
+    legacy = model.with_metadata(**{METADATA_KEY: old})
+    assert not NoiseModel.from_model(legacy).disagreement.any()
+    _, _, _, jac_std = UncertainModel(model).evaluate(x[:10])
+    _, _, _, before = UncertainModel(legacy).evaluate(x[:10])
+    # Variances add: σ² = σ_before² + gap² for CL/alpha (rounding of a sum of squares, 1e-12);
+    # every other slope's σ is the one it had.
+    np.testing.assert_allclose(jac_std ** 2, before ** 2 + gap ** 2, rtol=1e-12)
+    assert np.all(jac_std[:, 0, 0] >= gap[0, 0])

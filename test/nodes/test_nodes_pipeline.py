@@ -81,7 +81,8 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     # A small noise model, so the σ topics carry numbers (and no derivative is flagged).
     n_in, n_out = len(samples.input_names), 3
     noise = NoiseModel(np.broadcast_to(1e-8 * np.eye(n_in + 1), (n_out, n_in + 1, n_in + 1)),
-                       np.full(n_out, 1e-3), np.zeros((n_out, n_in)), len(samples))
+                       np.full(n_out, 1e-3), np.zeros((n_out, n_in)), len(samples),
+                       np.zeros((n_out, n_in)))
     save_model(fitted.with_metadata(**{METADATA_KEY: noise.to_dict()}), model)
     replayed = root / 'replayed'
     result = subprocess.run([BIN / 'aero-sysid', 'replay', bag, '--vehicle', PARAMS, '--model',

@@ -5,7 +5,8 @@ The fast test flies short pa28 flights (40 s at 50 Hz: the trim, the elevator do
 on the calm flight; the full study (every development aircraft, three seeds) is marked slow.
 The calibration test runs the study's whole path for pa28 on the same flights plus the turbulent
 check flight (both groups, both checks) and checks its shape, not its figures (those are the
-measurement in docs/results.md).
+measurement in docs/results.md). A calm-air training pair is flown beside the turbulent one
+without touching it.
 Without α̇̂ the perfect-label property does not hold in turbulence (measured on pa28, 40 s:
 perfect-label Cm NRMS above the network's): the gusts make α̇ independent of the other inputs,
 so the exact Cm labels carry a Cm_α̇ α̇ term no α̇-free model can fit, and the network fitted to
@@ -126,11 +127,32 @@ def test_lateral_rates_and_controls_enter_the_network_linearly(pa28_folder):
                                              'lateral': ['alpha', 'beta']}
 
 
+def test_a_calm_air_training_pair_is_flown_beside_the_turbulent_one(pa28_folder):
+    calm = replace(SHORT, training_turbulence='none')
+    assert {n: s.turbulence for n, s in calm.flights.items()} == {
+        'train': 'none', 'validation': 'none', 'calm': 'none'}
+    before = {n: (pa28_folder / n / 'metadata.yaml').stat().st_mtime_ns
+              for n in ('train', 'validation', 'calm')}
+    paths = of.fly_flights('pa28', pa28_folder, calm)
+    assert paths['train'] == pa28_folder / 'train_none'
+    assert paths['validation'] == pa28_folder / 'validation_none'
+    assert paths['calm'] == pa28_folder / 'calm'          # the scoring flight is shared
+    # The moderate-turbulence flights are neither flown again nor replaced.
+    assert before == {n: (pa28_folder / n / 'metadata.yaml').stat().st_mtime_ns
+                      for n in ('train', 'validation', 'calm')}
+    assert calm.to_dict()['training_turbulence'] == 'none'
+
+
 def test_study_config_and_command_refuse_bad_input(tmp_path, capsys):
     with pytest.raises(ConfigError, match='guard'):
         of.StudyConfig(guard='both')
     assert cli.main(['outside-fdm', '--out', str(tmp_path), '--aircraft', 'c172p']) == 2
     assert 'held back' in capsys.readouterr().err
+    assert cli.main(['outside-fdm', '--out', str(tmp_path), '--flights', str(tmp_path / 'f'),
+                     '--aircraft', 'pa28', '--training-turbulence', 'gale']) == 2
+    err = capsys.readouterr().err
+    assert 'training turbulence' in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / 'f' / 'pa28').exists()        # refused before anything is flown
 
 
 @pytest.mark.slow
