@@ -134,19 +134,22 @@ Z_DISAGREE = 3.0
 REL_DISAGREE = 0.25
 
 
-def _slope_check(model: AeroModel, s: SampleSet) -> tuple[np.ndarray, OlsModel, np.ndarray]:
-    """Flight-mean network slopes, the OLS fit and where the two disagree, on samples ``s``.
+def _slope_check(model: AeroModel,
+                 s: SampleSet) -> tuple[np.ndarray, OlsModel, np.ndarray, np.ndarray]:
+    """Flight-mean network slopes against OLS's, on samples ``s``.
 
-    Returns the network's mean derivative over ``s`` (n_out, n_in), the OLS fit of ``s`` and a
-    (n_out, n_in) bool array, True where the two slopes differ by more than
-    :data:`Z_DISAGREE` standard errors and :data:`REL_DISAGREE` of the OLS slope.
+    Returns the network's mean derivative over ``s`` (n_out, n_in), the OLS fit of ``s``, the
+    OLS slopes' Cramér–Rao standard errors (n_out, n_in) and a (n_out, n_in) bool array, True
+    where the two slopes differ by more than :data:`Z_DISAGREE` standard errors and
+    :data:`REL_DISAGREE` of the OLS slope.
     """
     ols = OlsModel.fit(s)
     _, jac = model.evaluate(s.inputs)
     mean = jac.mean(axis=0)
     std = np.sqrt(np.diagonal(ols.covariance, axis1=1, axis2=2))[:, 1:]
     gap = np.abs(mean - ols.theta[:, 1:])
-    return mean, ols, (gap > Z_DISAGREE * std) & (gap > REL_DISAGREE * np.abs(ols.theta[:, 1:]))
+    disagree = (gap > Z_DISAGREE * std) & (gap > REL_DISAGREE * np.abs(ols.theta[:, 1:]))
+    return mean, ols, std, disagree
 
 
 def _model_samples(model: AeroModel, samples: SampleSet) -> SampleSet:
@@ -168,7 +171,7 @@ def noise_model(model: AeroModel, samples: SampleSet) -> NoiseModel:
     residuals = s.coefficients - model.predict(s.inputs)
     fit = OlsModel.fit(SampleSet(s.stamps, s.inputs, residuals, s.input_names,
                                  s.coefficient_names, s.weights))
-    mean, ols, disagree = _slope_check(model, s)
+    mean, ols, _, disagree = _slope_check(model, s)
     slopes = ols.theta[:, 1:]                                             # β (n_out, n_in)
     centred = s.inputs - s.inputs.mean(axis=0)
     spread = centred.T @ centred / len(s)                                 # X̃ᵀX̃/N
@@ -273,8 +276,7 @@ def slope_disagreements(model: AeroModel, samples: SampleSet) -> list[SlopeDisag
         ValueError: as :meth:`OlsModel.fit`.
     """
     s = _model_samples(model, samples)
-    mean, ols, disagree = _slope_check(model, s)
-    std = np.sqrt(np.diagonal(ols.covariance, axis1=1, axis2=2))[:, 1:]   # (n_out, n_in)
+    mean, ols, std, disagree = _slope_check(model, s)
     slope = ols.theta[:, 1:]
     corr = np.atleast_2d(np.corrcoef(s.inputs.T))
     out = []
