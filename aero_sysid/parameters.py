@@ -214,6 +214,9 @@ def sampler_specs(defaults: SamplerConfig = SamplerConfig()) -> tuple[ParameterS
                       "largest gap as a multiple of the slowest stream's median period "
                       '(offline commands; 0 = use sampler.max_gap)', minimum=0.0,
                       read_only=True),
+        ParameterSpec('sampler.smoothing_s', d.smoothing_s,
+                      'zero-phase smoothing of the inputs and coefficients over this span, s '
+                      '(offline commands; 0 = none)', minimum=0.0, read_only=True),
         ParameterSpec('sampler.max_gap', d.max_gap,
                       'largest gap between a sample and the records interpolated onto it, s',
                       minimum=0.0),

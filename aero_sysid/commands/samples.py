@@ -8,7 +8,8 @@ rather than taken from the vehicle file or assumed. The rejection counters are p
 Offline settings (also ``fit`` and ``inspect``): the parameter file's ``sampler`` node section,
 with what it leaves unset taken from :data:`~aero_sysid.sampling.sampler.OFFLINE_DEFAULTS`
 (the centred differentiator over 0.08 s, a largest gap of 2.5 periods of the slowest aligned
-stream, both resolved from the bag's measured rates), and the sensor positions of the vehicle
+stream, both resolved from the bag's measured rates, and inputs and coefficients smoothed over
+0.2 s), and the sensor positions of the vehicle
 block (``vehicle.imu_position``, ``vehicle.air_data_position``, ``vehicle.upwash``).
 """
 
@@ -54,9 +55,12 @@ class OfflineSettings:
         gap = (f'max_gap {c.gap_periods:g} periods of the slowest stream' if c.gap_periods > 0
                else f'max_gap {c.max_gap:g} s')
         g = self.geometry
+        smoothing = (f'inputs and coefficients smoothed over {c.smoothing_s:g} s'
+                     if c.smoothing_s > 0 else 'no smoothing')
         return (f'{c.differentiator} differentiator, {window}, order {c.order}, {gap}, '
-                f'{c.interpolation} interpolation; IMU at {list(g.imu_position)} m, air data at '
-                f'{list(g.air_data_position)} m (base_link, from the CG), upwash {g.upwash:g}')
+                f'{c.interpolation} interpolation, {smoothing}; IMU at {list(g.imu_position)} m, '
+                f'air data at {list(g.air_data_position)} m (base_link, from the CG), '
+                f'upwash {g.upwash:g}')
 
 
 def offline_settings(path: Path) -> OfflineSettings:

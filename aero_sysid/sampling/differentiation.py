@@ -1,4 +1,4 @@
-"""Smoothed differentiation of sampled signals: Savitzky–Golay local polynomials, any spacing.
+"""Smoothed differentiation and smoothing of sampled signals: Savitzky–Golay local polynomials.
 
 The derivative at a sample is the slope of the least-squares polynomial of degree ``order``
 fitted to ``window`` consecutive samples (their actual stamps, so dropped samples and jitter are
@@ -17,7 +17,8 @@ Two window placements:
   zero mean and which training over many samples averages out.
 
 :func:`differentiate` works on whole arrays; :class:`StreamingDifferentiator` on one sample at a
-time. Both call :func:`derivative_weights`, so they agree to rounding.
+time. Both call :func:`derivative_weights`, so they agree to rounding. :func:`smooth` (offline)
+replaces each sample by the centred polynomial's value at its stamp (any spacing too).
 """
 
 from collections import deque
@@ -31,16 +32,30 @@ WEIGHT_CACHE = 1024  # distinct window shapes remembered by a StreamingDifferent
 P = TypeVar('P')
 
 
+def _fit_rows(offsets: np.ndarray, order: int) -> tuple[np.ndarray, np.ndarray]:
+    """The least-squares polynomial's coefficient rows (..., order + 1, W) in offset / scale."""
+    offsets = np.asarray(offsets, dtype=float)
+    scale = np.max(np.abs(offsets), axis=-1, keepdims=True)  # conditions the Vandermonde matrix
+    vandermonde = (offsets / scale)[..., None] ** np.arange(order + 1)  # (..., W, order + 1)
+    return np.linalg.pinv(vandermonde), scale
+
+
 def derivative_weights(offsets: np.ndarray, order: int) -> np.ndarray:
     """Weights ``w`` (..., W) such that ``w @ y`` is the fitted polynomial's slope at offset 0.
 
     ``offsets`` (..., W) are the window's sample times minus the evaluation time (s), not all
     zero; the result is in 1/s. Exact for any polynomial of degree <= ``order``.
     """
-    offsets = np.asarray(offsets, dtype=float)
-    scale = np.max(np.abs(offsets), axis=-1, keepdims=True)  # conditions the Vandermonde matrix
-    vandermonde = (offsets / scale)[..., None] ** np.arange(order + 1)  # (..., W, order + 1)
-    return np.linalg.pinv(vandermonde)[..., 1, :] / scale
+    rows, scale = _fit_rows(offsets, order)
+    return rows[..., 1, :] / scale
+
+
+def value_weights(offsets: np.ndarray, order: int) -> np.ndarray:
+    """Weights ``w`` (..., W) such that ``w @ y`` is the fitted polynomial's value at offset 0.
+
+    ``offsets`` as :func:`derivative_weights`. Exact for any polynomial of degree <= ``order``.
+    """
+    return _fit_rows(offsets, order)[0][..., 0, :]
 
 
 def window_starts(n: int, window: int, mode: str) -> np.ndarray:
@@ -71,6 +86,32 @@ def differentiate(stamps: np.ndarray, values: np.ndarray, window: int, order: in
         index = starts[have, None] + np.arange(window)                # (M, W)
         weights = derivative_weights(stamps[index] - stamps[have, None], order)
         out[have] = np.einsum('mw,mw...->m...', weights, values[index])
+    return out
+
+
+SMOOTH_CHUNK = 16384   # samples smoothed per batch of window fits (bounds the memory)
+
+
+def smooth(stamps: np.ndarray, values: np.ndarray, window: int, order: int) -> np.ndarray:
+    """Zero-phase smoothing (N, ...) of ``values`` (N, ...) sampled at increasing ``stamps`` (s).
+
+    One contiguous segment: each sample becomes the value at its own stamp of the polynomial of
+    degree ``order`` fitted to the ``window`` samples around it (centred; off-centre within
+    ``(window - 1) / 2`` samples of the ends), on the actual stamps. A segment shorter than
+    ``window`` is returned unchanged. Polynomials up to ``order`` pass exactly; white noise
+    leaves with the 2-norm of the weights (0.46 of its std for window 11, order 3).
+    """
+    stamps = np.asarray(stamps, dtype=float)
+    values = np.asarray(values, dtype=float)
+    if len(stamps) < window:
+        return values.copy()
+    starts = window_starts(len(stamps), window, 'centred')
+    out = np.empty(values.shape)
+    for lo in range(0, len(stamps), SMOOTH_CHUNK):
+        rows = np.arange(lo, min(lo + SMOOTH_CHUNK, len(stamps)))
+        index = starts[rows, None] + np.arange(window)                # (M, W)
+        weights = value_weights(stamps[index] - stamps[rows, None], order)
+        out[rows] = np.einsum('mw,mw...->m...', weights, values[index])
     return out
 
 

@@ -37,7 +37,7 @@ from aero_sysid.messages.topics import find_topic, state_topics, TopicNames
 from aero_sysid.sampling import kinematics
 from aero_sysid.sampling.alignment import AlignedState, INTERPOLATIONS, StampAligner
 from aero_sysid.sampling.atmosphere import density_from_air_data, GRAVITY
-from aero_sysid.sampling.differentiation import MODES, StreamingDifferentiator
+from aero_sysid.sampling.differentiation import MODES, smooth, StreamingDifferentiator
 from aero_sysid.sampling.rates import stream_periods
 from aero_sysid.sampling.samples import (
     ALL_COEFFICIENTS,
@@ -58,15 +58,23 @@ DEFAULT_TOPICS = {kind: kind for kind in KINDS}
 CHUNK = 4096   # messages a bag is sampled by at a time (add_many)
 _ACCEPTED = {kind: f'accepted_{kind}' for kind in KINDS}   # counter keys
 # Offline (fit, samples, inspect) defaults of the settings a parameter file does not set: the
-# centred differentiator over 0.08 s (9 samples at 100 Hz, as the training default) and a largest
+# centred differentiator over 0.08 s (9 samples at 100 Hz, as the training default), a largest
 # gap of 2.5 periods of the slowest aligned stream (one lost record is bridged, two are not),
-# both resolved from the bag's measured rates (:meth:`SamplerConfig.resolved`).
+# both resolved from the bag's measured rates (:meth:`SamplerConfig.resolved`), and inputs and
+# coefficients smoothed over 0.2 s (see ``smoothing_s``; the cubic's -3 dB point is near 6 Hz,
+# above the rigid-body modes of the aircraft flown here). Measured (seed 0, the JSBSim study's
+# noisy flights, median relative error of OLS for alpha < 10 deg, without / with): calm air
+# T37 CL_alpha 0.12 / 0.026, pa28 Cm_q_hat 0.033 / 0.034, A4 Cn_beta 0.058 / 0.023; moderate
+# turbulence pa28 Cm_alpha 0.18 / 0.061, A4 Cn_r_hat 1.02 / 0.50 (docs/results.md).
 OFFLINE_DEFAULTS: Mapping[str, Any] = MappingProxyType(
-    {'differentiator': 'centred', 'window_s': 0.08, 'gap_periods': 2.5})
+    {'differentiator': 'centred', 'window_s': 0.08, 'gap_periods': 2.5, 'smoothing_s': 0.2})
 # A setting the file gives explicitly keeps its meaning: window (samples) or max_gap (s) set in
 # the file switch the corresponding seconds/periods default off.
 _SUPERSEDES = {'window_s': ('window', 'window_s'), 'gap_periods': ('max_gap', 'gap_periods'),
-               'differentiator': ('differentiator',)}
+               'differentiator': ('differentiator',), 'smoothing_s': ('smoothing_s',)}
+# Degree of the smoothing polynomial (``smoothing_s``): a cubic passes a manoeuvre's curvature
+# and inflection within the window.
+SMOOTHING_ORDER = 3
 
 
 @dataclass(frozen=True)
@@ -93,6 +101,13 @@ class SamplerConfig:
     (odd, at least ``order + 2`` samples) and ``max_gap`` = ``gap_periods`` × the median period
     of the slowest aligned stream; 0 (the default) uses ``window``/``max_gap`` as given. A config
     using either is resolved with :meth:`resolved` from the measured rates before sampling.
+    ``smoothing_s`` (s, offline: :func:`sample_bag`; 0 = none): each input and coefficient of
+    the samples is replaced by the value of the cubic fitted over that span of samples around it
+    (:func:`~aero_sysid.sampling.differentiation.smooth`, zero phase, per run of samples no more
+    than ``max_gap`` apart). Inputs and coefficients pass through the same filter, so a linear
+    relation between them is kept while the sensor noise of both (noise on the inputs biases
+    every slope toward zero) is cut. The streaming :class:`CoefficientSampler` (the live nodes,
+    ``replay``) does not smooth: its samples are used as they come.
     ``with_coefficients=False``: inputs only (differentiation only if 'alpha_dot_hat' is an input).
     ``use_air_velocity``/``use_thrust``: require the optional topic (True), ignore it (False), or
     use it from its first message on (None). With None and coefficients, the first ``max_gap``
@@ -122,6 +137,7 @@ class SamplerConfig:
     use_thrust: Optional[bool] = None
     window_s: float = 0.0
     gap_periods: float = 0.0
+    smoothing_s: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ('inputs', 'coefficients'):
@@ -148,7 +164,8 @@ class SamplerConfig:
                               f'got {self.window}')
         positive = ('max_gap', 'max_future', 'max_wait', 'jump_threshold', 'min_airspeed',
                     'max_alpha', 'max_beta', 'max_specific_force')
-        for name in positive + ('min_dynamic_pressure', 'window_s', 'gap_periods'):
+        for name in positive + ('min_dynamic_pressure', 'window_s', 'gap_periods',
+                                'smoothing_s'):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or isinstance(value, bool) \
                     or not math.isfinite(value) or value < 0 or (name in positive and value == 0):
@@ -725,7 +742,7 @@ def sample_bag(path: 'str | Path', vehicle: Vehicle, config: SamplerConfig = Sam
                           if not k.startswith(('accepted_', 'ignored_')))
         raise BagError(f'{path}: no valid samples ({drops or "no messages"})')
     n_out = len(sampler.coefficient_names)
-    return SampleSet(
+    out = SampleSet(
         stamps=np.array([s.stamp for s in samples]),
         inputs=np.stack([s.inputs for s in samples]),
         coefficients=(np.stack([s.coefficients for s in samples if s.coefficients is not None])
@@ -733,3 +750,25 @@ def sample_bag(path: 'str | Path', vehicle: Vehicle, config: SamplerConfig = Sam
                       else np.zeros((len(samples), 0))),
         input_names=sampler.input_names, coefficient_names=sampler.coefficient_names,
         flags=np.array([s.flags for s in samples]))
+    return smooth_samples(out, config.smoothing_s, config.max_gap)
+
+
+def smooth_samples(samples: SampleSet, span: float, max_gap: float) -> SampleSet:
+    """``samples`` with inputs and coefficients smoothed over ``span`` s (0: unchanged).
+
+    Per run of samples whose stamps are at most ``max_gap`` s apart; the window is the odd
+    number of samples spanning ``span`` at the samples' median period (at least
+    ``SMOOTHING_ORDER + 2``). Runs shorter than the window are left as they are.
+    """
+    if span <= 0.0 or len(samples) < 2:
+        return samples
+    steps = np.diff(samples.stamps)
+    period = float(np.median(steps))
+    half = int(round(span / (2.0 * period))) if period > 0 else 0
+    window = max(2 * half + 1, SMOOTHING_ORDER + 2 + (SMOOTHING_ORDER + 1) % 2)
+    data = np.concatenate([samples.inputs, samples.coefficients], axis=1)
+    bounds = np.concatenate([[0], np.flatnonzero(steps > max_gap) + 1, [len(samples)]])
+    for lo, hi in zip(bounds[:-1], bounds[1:]):
+        data[lo:hi] = smooth(samples.stamps[lo:hi], data[lo:hi], window, SMOOTHING_ORDER)
+    n_in = samples.inputs.shape[1]
+    return replace(samples, inputs=data[:, :n_in], coefficients=data[:, n_in:])

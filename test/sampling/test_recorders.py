@@ -100,7 +100,9 @@ def test_offline_defaults_keep_what_the_file_sets():
     base = SamplerConfig(differentiator='causal', window=9, max_gap=0.2)
     assert offline_config(base, set()) == replace(base, **OFFLINE_DEFAULTS)
     kept = offline_config(base, {'window', 'max_gap', 'differentiator'})
-    assert kept == base                      # rpv.yaml-style files keep samples and seconds
+    # rpv.yaml-style files keep samples and seconds; the smoothing they do not set is on.
+    assert kept == replace(base, smoothing_s=OFFLINE_DEFAULTS['smoothing_s'])
+    assert offline_config(base, {'window', 'max_gap', 'differentiator', 'smoothing_s'}) == base
     assert offline_config(base, {'window'}).window_s == 0.0
     assert offline_config(base, {'window'}).differentiator == 'centred'
 
@@ -200,9 +202,12 @@ def test_measured_static_air_data_sets_the_density(vehicle, tmp_path):
     flight = simulate(thin, MANOEUVRES[:2], seed=1)
     rec = Recorder(air_data_rate=2.0)
     bag = _bag(flight, rec, tmp_path / 'air')
-    reference = sample_bag(bag, thin, OFFLINE)                 # the true (fixed) density
-    measured = sample_bag(bag, vehicle, OFFLINE)               # ISA file, measured p and T
-    isa = sample_bag(_bag(flight, Recorder(), tmp_path / 'isa'), vehicle, OFFLINE)
+    # Per-sample ratios, so unsmoothed: smoothing would blend the ISA samples before the first
+    # air-data message into the measured ones after it.
+    raw = replace(OFFLINE, smoothing_s=0.0)
+    reference = sample_bag(bag, thin, raw)                     # the true (fixed) density
+    measured = sample_bag(bag, vehicle, raw)                   # ISA file, measured p and T
+    isa = sample_bag(_bag(flight, Recorder(), tmp_path / 'isa'), vehicle, raw)
     has = (measured.flags & FLAG_AIR_DATA) > 0
     assert has.mean() > 0.9
     ratio = measured.coefficient('CL')[has] / reference.coefficient('CL')[has]
