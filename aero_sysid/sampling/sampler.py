@@ -61,7 +61,7 @@ _ACCEPTED = {kind: f'accepted_{kind}' for kind in KINDS}   # counter keys
 # centred differentiator over 0.08 s (9 samples at 100 Hz, as the training default), a largest
 # gap of 2.5 periods of the slowest aligned stream (one lost record is bridged, two are not),
 # both resolved from the bag's measured rates (:meth:`SamplerConfig.resolved`), and inputs and
-# coefficients smoothed over 0.2 s (see ``smoothing_s``; the cubic's -3 dB point is near 6 Hz,
+# coefficients smoothed over 0.2 s (see ``smoothing_s``; the cubic's -3 dB point is near 5 Hz,
 # above the rigid-body modes of the aircraft flown here). Measured (seed 0, the JSBSim study's
 # noisy flights, median relative error of OLS for alpha < 10 deg, without / with): calm air
 # T37 CL_alpha 0.12 / 0.026, pa28 Cm_q_hat 0.033 / 0.034, A4 Cn_beta 0.058 / 0.023; moderate
