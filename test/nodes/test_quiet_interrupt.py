@@ -29,8 +29,15 @@ COMMANDS = {
 @pytest.mark.parametrize('delay_s', [0.8, 2.5])
 @pytest.mark.parametrize('name', sorted(COMMANDS))
 def test_ctrl_c_during_start_up_is_quiet(name, delay_s):
-    proc = subprocess.Popen([str(c) for c in COMMANDS[name]], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    # A terminal's Ctrl-C reaches a program whose SIGINT is at its default. A suite run as a
+    # background job (`make test &` in a script) ignores SIGINT, and an ignored signal stays
+    # ignored across exec: the child would miss a Ctrl-C sent before its handler is installed.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        proc = subprocess.Popen([str(c) for c in COMMANDS[name]], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     time.sleep(delay_s)
     proc.send_signal(signal.SIGINT)
     try:
