@@ -70,6 +70,25 @@ def window_starts(n: int, window: int, mode: str) -> np.ndarray:
     raise ValueError(f'unknown differentiator mode {mode!r} (expected one of {", ".join(MODES)})')
 
 
+FIT_CHUNK = 16384   # samples whose window fits are solved in one batch (bounds the memory)
+
+
+def _windowed(stamps: np.ndarray, values: np.ndarray, window: int, mode: str,
+              weights: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+    """``weights(offsets) @ window values`` at every sample with a window (NaN elsewhere)."""
+    stamps = np.asarray(stamps, dtype=float)
+    values = np.asarray(values, dtype=float)
+    starts = window_starts(len(stamps), window, mode)
+    out = np.full(values.shape, np.nan)
+    have = np.flatnonzero(starts >= 0)
+    for lo in range(0, have.size, FIT_CHUNK):
+        rows = have[lo:lo + FIT_CHUNK]
+        index = starts[rows, None] + np.arange(window)                # (M, W)
+        w = weights(stamps[index] - stamps[rows, None])
+        out[rows] = np.einsum('mw,mw...->m...', w, values[index])
+    return out
+
+
 def differentiate(stamps: np.ndarray, values: np.ndarray, window: int, order: int,
                   mode: str = 'centred') -> np.ndarray:
     """Derivative (N, ...) of ``values`` (N, ...) sampled at increasing ``stamps`` (N,) in s.
@@ -77,19 +96,7 @@ def differentiate(stamps: np.ndarray, values: np.ndarray, window: int, order: in
     One contiguous segment. Samples without a window (causal warm-up, or a segment shorter than
     ``window``) are NaN.
     """
-    stamps = np.asarray(stamps, dtype=float)
-    values = np.asarray(values, dtype=float)
-    starts = window_starts(len(stamps), window, mode)
-    out = np.full(values.shape, np.nan)
-    have = np.flatnonzero(starts >= 0)
-    if have.size:
-        index = starts[have, None] + np.arange(window)                # (M, W)
-        weights = derivative_weights(stamps[index] - stamps[have, None], order)
-        out[have] = np.einsum('mw,mw...->m...', weights, values[index])
-    return out
-
-
-SMOOTH_CHUNK = 16384   # samples smoothed per batch of window fits (bounds the memory)
+    return _windowed(stamps, values, window, mode, lambda t: derivative_weights(t, order))
 
 
 def smooth(stamps: np.ndarray, values: np.ndarray, window: int, order: int) -> np.ndarray:
@@ -101,18 +108,15 @@ def smooth(stamps: np.ndarray, values: np.ndarray, window: int, order: int) -> n
     ``window`` is returned unchanged. Polynomials up to ``order`` pass exactly; white noise
     leaves with the 2-norm of the weights (0.46 of its std for window 11, order 3).
     """
-    stamps = np.asarray(stamps, dtype=float)
-    values = np.asarray(values, dtype=float)
     if len(stamps) < window:
-        return values.copy()
-    starts = window_starts(len(stamps), window, 'centred')
-    out = np.empty(values.shape)
-    for lo in range(0, len(stamps), SMOOTH_CHUNK):
-        rows = np.arange(lo, min(lo + SMOOTH_CHUNK, len(stamps)))
-        index = starts[rows, None] + np.arange(window)                # (M, W)
-        weights = value_weights(stamps[index] - stamps[rows, None], order)
-        out[rows] = np.einsum('mw,mw...->m...', weights, values[index])
-    return out
+        return np.array(values, dtype=float)
+    return _windowed(stamps, values, window, 'centred', lambda t: value_weights(t, order))
+
+
+def odd_window(span: float, period: float, order: int) -> int:
+    """The odd number of samples ``period`` s apart spanning ``span`` s, at least ``order + 2``."""
+    half = int(round(span / (2.0 * period)))
+    return max(2 * half + 1, order + 2 + (order + 1) % 2)
 
 
 def noise_gain(window: int, order: int, mode: str) -> float:

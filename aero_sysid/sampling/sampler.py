@@ -37,7 +37,12 @@ from aero_sysid.messages.topics import find_topic, state_topics, TopicNames
 from aero_sysid.sampling import kinematics
 from aero_sysid.sampling.alignment import AlignedState, INTERPOLATIONS, StampAligner
 from aero_sysid.sampling.atmosphere import density_from_air_data, GRAVITY
-from aero_sysid.sampling.differentiation import MODES, smooth, StreamingDifferentiator
+from aero_sysid.sampling.differentiation import (
+    MODES,
+    odd_window,
+    smooth,
+    StreamingDifferentiator,
+)
 from aero_sysid.sampling.rates import stream_periods
 from aero_sysid.sampling.samples import (
     ALL_COEFFICIENTS,
@@ -214,8 +219,7 @@ class SamplerConfig:
                               'two IMU messages)')
         changes: dict[str, Any] = {'window_s': 0.0, 'gap_periods': 0.0}
         if self.window_s > 0.0:
-            half = int(round(self.window_s / (2.0 * imu)))
-            changes['window'] = max(2 * half + 1, self.order + 2 + (self.order + 1) % 2)
+            changes['window'] = odd_window(self.window_s, imu, self.order)
         if self.gap_periods > 0.0:
             slowest = max(p for k, p in periods.items()
                           if k not in HELD_KINDS and math.isfinite(p))
@@ -763,9 +767,7 @@ def smooth_samples(samples: SampleSet, span: float, max_gap: float) -> SampleSet
     if span <= 0.0 or len(samples) < 2:
         return samples
     steps = np.diff(samples.stamps)
-    period = float(np.median(steps))
-    half = int(round(span / (2.0 * period))) if period > 0 else 0
-    window = max(2 * half + 1, SMOOTHING_ORDER + 2 + (SMOOTHING_ORDER + 1) % 2)
+    window = odd_window(span, float(np.median(steps)), SMOOTHING_ORDER)
     data = np.concatenate([samples.inputs, samples.coefficients], axis=1)
     bounds = np.concatenate([[0], np.flatnonzero(steps > max_gap) + 1, [len(samples)]])
     for lo, hi in zip(bounds[:-1], bounds[1:]):
