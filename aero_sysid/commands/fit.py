@@ -104,6 +104,9 @@ def run(args: argparse.Namespace) -> int:
     rmse = ', '.join(f'{k} {v:.3g}' for k, v in report.validation_rmse.items()) or 'n/a'
     fallback = f'; OLS kept for {", ".join(report.fallback_outputs)}' \
         if report.fallback_outputs else ''
+    if report.rough_outputs:
+        fallback += (f' ({", ".join(report.rough_outputs)}: the network\'s slopes vary on the '
+                     'scale of the input noise, which this flight cannot resolve)')
     print(f'aero-sysid fit: {report.epochs} epochs in {report.wall_time_s:.1f} s, validation '
           f'RMSE {rmse}{fallback}; wrote {args.model}')
     print('aero-sysid fit: derivatives at the median condition, ±2σ:')

@@ -17,7 +17,9 @@ Both train an :class:`~aero_sysid.identification.network.EnsembleMLP` on standar
    model's by ``guard_z`` standard errors, the network's nonlinear part for that coefficient is
    switched off, leaving OLS (refitted on all samples). Where the aerodynamics are linear the
    network is then OLS, not OLS plus a fit to turbulence; it never loses to OLS on held-out
-   data.
+   data. The roughness guard also hands back a coefficient whose slopes change on the scale
+   of the input noise (``roughness_limit``, :func:`slope_roughness`): held-out data cannot
+   see that failure, since a fit flattened by errors in variables is the better predictor.
 5. The refit: the selected configuration is retrained from the same initial weights on all
    samples (validation blocks and gaps included), each member for its selected number of
    epochs, so the final model — like the OLS it is compared with — uses every sample. A refit
@@ -45,7 +47,7 @@ from aero_sysid.identification.envelope import Envelope
 from aero_sysid.identification.model import AeroModel, ModelConfig, Standardiser
 from aero_sysid.identification.network import ACTIVATIONS, EnsembleMLP
 from aero_sysid.identification.sample_buffer import CoverageBuffer
-from aero_sysid.sampling.samples import SampleSet
+from aero_sysid.sampling.samples import NoiseMeter, SampleSet
 
 Progress = Callable[[int, float, float], None]
 LOSSES = ('mse', 'huber')
@@ -61,6 +63,25 @@ CHUNK_ROWS = 8192
 # network itself is the model. Measured on the clean baseline flight, one member, 600 epochs:
 # refits that generalised moved 0.13-0.28 of the departure, the one that lost moved 3.2.
 REFIT_DRIFT = 0.5
+# The roughness guard (see slope_roughness): an output the network kept goes to OLS when one of
+# its judged slopes (SLOPE_SIZE) changes across ± one input-noise std by more than this share of
+# its RMS size. Measured, the largest judged slope of each output the validation guard kept
+# (the noise of the samples before smoothing, times the smoother's gain, where they were
+# smoothed): the package's own shipped flights, quick settings, seeds 0-4, at most 0.27
+# (CD/elevator, turbulent; CL at most 0.083, Cm 0.032); JSBSim development aircraft fitted on
+# turbulent flights, seeds 0-2, at most 0.25 (737 Cl/alpha); fitted on calm-air flights, where
+# the network's pitch slopes come out flat at trim and wrong on the check flight, CL and Cm
+# 0.32-0.68 on pa28, c310, T37 and 737 Cm, but 0.22-0.25 on two of A4's three Cm fits and
+# below 0.1 on 737 CL and one A4 CL (those pass). 0.3 lies between 0.27 and 0.32.
+ROUGHNESS_LIMIT = 0.3
+# Slopes smaller than this RMS (output standard deviations per input standard deviation) are
+# not judged: the network's slope of an input the output hardly depends on is noise-sized and
+# rough by nature, and says nothing about the slopes that carry the output.
+SLOPE_SIZE = 0.05
+# Training rows the on-line trainer measures the roughness on (evenly spaced; off-line: all).
+# Measured: 5000 rows of 5 inputs, 32x32 x3 members, cost 0.4-0.7 s on one core, against the
+# trainer's default 0.5 s budget per update; the median over 2048 rows moves by a few %.
+ONLINE_ROUGHNESS_ROWS = 2048
 
 
 @dataclass(frozen=True)
@@ -101,6 +122,7 @@ class TrainingConfig:
     huber_delta: float = 3.0
     guard_ols: bool = True
     guard_z: float = 2.0
+    roughness_limit: float = ROUGHNESS_LIMIT
     mlp_inputs: Optional[tuple[str, ...]] = None
     refit: bool = True
     seed: int = 0
@@ -134,6 +156,7 @@ class TrainingConfig:
             ('loss', self.loss in LOSSES, f'one of {LOSSES}'),
             ('huber_delta', self.huber_delta > 0, '> 0'),
             ('guard_z', self.guard_z >= 0, '>= 0'),
+            ('roughness_limit', self.roughness_limit > 0, '> 0 (inf: off)'),
         ]
         for name, ok, rule in checks:
             if not ok:
@@ -174,7 +197,11 @@ class TrainingReport:
     ``validation_rmse`` / ``ols_validation_rmse``: per coefficient, physical units, on the
     held-out blocks, of the selected network before the refit (empty without validation);
     ``fallback_outputs``: coefficients the OLS guard handed back to the linear model;
-    ``refitted``: the model was retrained on all samples after selection.
+    ``refitted``: the model was retrained on all samples after selection;
+    ``slope_roughness``: per coefficient and input the MLP sees, how much the selected
+    network's slope changes across ± one input-noise std, relative to its size
+    (:func:`slope_roughness`); ``rough_outputs``: the fallback outputs handed back for that
+    (a judged slope rougher than ``roughness_limit``), not for validating worse.
     """
 
     train_loss: tuple[float, ...]
@@ -190,6 +217,8 @@ class TrainingReport:
     ols_validation_rmse: dict[str, float] = field(default_factory=dict)
     fallback_outputs: tuple[str, ...] = ()
     refitted: bool = False
+    slope_roughness: dict[str, dict[str, float]] = field(default_factory=dict)
+    rough_outputs: tuple[str, ...] = ()
 
 
 @contextmanager
@@ -609,6 +638,70 @@ def _guard(net: EnsembleMLP, prob: _Problem, out_scaler: Standardiser,
     return rmse(pred), rmse(ols), lose
 
 
+# Step (standardised input units) of the central differences that give the slopes of
+# slope_roughness: truncation (h² times the third derivative) and rounding (1e-16 / h) both
+# stay below 1e-8 of a slope.
+SLOPE_STEP = 1e-4
+
+
+def slope_roughness(net: EnsembleMLP, x: torch.Tensor, noise_std: np.ndarray,
+                     linear: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+    """How much each slope changes across ± one input-noise std, and how large it is.
+
+    For the members' mean prediction f in standardised units and σ_j = ``noise_std[j]``
+    (standardised), returns ``roughness`` (n_out, n_in): the median over rows ``x`` of
+    |∂f_k/∂x_j(x + σ_j e_j) − ∂f_k/∂x_j(x − σ_j e_j)| over the RMS of ∂f_k/∂x_j at the rows, and
+    that RMS, ``size`` (n_out, n_in): output standard deviations per input standard deviation.
+    Inputs the MLP does not see (``linear``) or without measured noise, and slopes that are zero
+    at every row, have roughness 0. A slope that varies on the scale of its input's noise is
+    one the data cannot resolve: the noise blurs every feature narrower than σ, and what a
+    flexible fit puts there is the shape of the posterior mean of a noisy input (flat where the
+    flight sat at trim, steep in its tails), not the aerodynamics.
+    """
+    n_in, n_out = x.shape[1], net.n_outputs
+    roughness, size = np.zeros((n_out, n_in)), np.zeros((n_out, n_in))
+
+    def slope_at(at: torch.Tensor, j: int) -> np.ndarray:
+        step = torch.zeros(n_in, dtype=x.dtype)
+        step[j] = SLOPE_STEP
+        return ((_mean_prediction(net, at + step) - _mean_prediction(net, at - step))
+                / (2.0 * SLOPE_STEP)).numpy()
+    for j in range(n_in):
+        if j in linear or not noise_std[j] > 0:
+            continue
+        shift = torch.zeros(n_in, dtype=x.dtype)
+        shift[j] = float(noise_std[j])
+        change = np.median(np.abs(slope_at(x + shift, j) - slope_at(x - shift, j)), axis=0)
+        size[:, j] = np.sqrt(np.mean(slope_at(x, j) ** 2, axis=0))
+        roughness[:, j] = np.where(size[:, j] > 0, change / np.where(size[:, j] > 0,
+                                                                     size[:, j], 1.0), 0.0)
+    return roughness, size
+
+
+def _roughness_guard(net: EnsembleMLP, prob: _Problem, noise_std: np.ndarray,
+                     samples: SampleSet, config: TrainingConfig, lose: Sequence[int], *,
+                     rows: Optional[int]) -> tuple[dict[str, dict[str, float]], list[int]]:
+    """The slopes' roughness on the training rows, and the kept outputs too rough to keep.
+
+    An output the OLS guard kept is too rough when a slope of size at least
+    :data:`SLOPE_SIZE` has roughness above ``config.roughness_limit`` (:func:`slope_roughness`;
+    ``noise_std`` in standardised units). Off with the OLS guard and without a linear path.
+    ``rows``: measure on at most this many evenly spaced training rows (None: all).
+    """
+    train = prob.train
+    if rows is not None and len(train) > rows:
+        train = train[::-(-len(train) // rows)]
+    rough, size = slope_roughness(net, prob.x[train], noise_std, prob.linear_inputs)
+    measured = {c: {n: float(rough[k, j]) for j, n in enumerate(samples.input_names)
+                    if j not in prob.linear_inputs}
+                for k, c in enumerate(samples.coefficient_names)}
+    if not (config.guard_ols and net.linear_path):
+        return measured, []
+    judged = np.where(size >= SLOPE_SIZE, rough, 0.0)
+    return measured, [k for k in range(net.n_outputs)
+                      if k not in lose and judged[k].max(initial=0.0) > config.roughness_limit]
+
+
 def _fall_back(net: EnsembleMLP, outputs: Sequence[int], slope: torch.Tensor,
                intercept: torch.Tensor) -> None:
     """Make the network exactly the linear model (slope, intercept) for these outputs.
@@ -684,10 +777,12 @@ class _Fit:
     fallback: tuple[str, ...]
     val_loss: float              # members' mean prediction, after the guard (NaN: no val)
     refitted: bool
+    roughness: dict[str, dict[str, float]]
+    rough: tuple[str, ...]
 
 
 def _fit(samples: SampleSet, prob: _Problem, in_scaler: Standardiser,
-         out_scaler: Standardiser, config: TrainingConfig, *,
+         out_scaler: Standardiser, config: TrainingConfig, *, noise: np.ndarray,
          warm: Optional[Mapping[str, torch.Tensor]], generator: torch.Generator,
          deadline: Optional[float], progress: Optional[Progress]) -> _Fit:
     """Select (train with validation, guard), then refit on all samples.
@@ -709,6 +804,12 @@ def _fit(samples: SampleSet, prob: _Problem, in_scaler: Standardiser,
     initial = {k: v.detach().clone() for k, v in net.state_dict().items()}
     run = _train(net, prob, config, deadline=deadline, progress=progress, generator=generator)
     val_rmse, ols_rmse, lose = _guard(net, prob, out_scaler, samples.coefficient_names, config)
+    roughness, rough = _roughness_guard(net, prob, np.sqrt(noise) / in_scaler.scale, samples,
+                                        config, lose,
+                                        rows=None if deadline is None else ONLINE_ROUGHNESS_ROWS)
+    val_rmse.update({samples.coefficient_names[k]: ols_rmse[samples.coefficient_names[k]]
+                     for k in rough if samples.coefficient_names[k] in ols_rmse})
+    lose = sorted(set(lose) | set(rough))
     _fall_back(net, lose, prob.slope_all, prob.intercept_all)
     val_loss = _ensemble_val_loss(net, prob) if len(prob.val) else math.nan
     refit = (config.refit and len(prob.val) > 0
@@ -725,7 +826,8 @@ def _fit(samples: SampleSet, prob: _Problem, in_scaler: Standardiser,
         if config.guard_ols and net.linear_path and _refit_drifted(selected, net, prob):
             net, refit = selected, False
     names = tuple(samples.coefficient_names[j] for j in lose)
-    return _Fit(net, run, val_rmse, ols_rmse, names, val_loss, refit)
+    return _Fit(net, run, val_rmse, ols_rmse, names, val_loss, refit, roughness,
+                tuple(samples.coefficient_names[k] for k in rough))
 
 
 def _refit_drifted(selected: EnsembleMLP, refitted: EnsembleMLP, prob: _Problem) -> bool:
@@ -784,7 +886,7 @@ def _report(fit: _Fit, prob: _Problem, n_samples: int, start: float) -> Training
     return TrainingReport(tuple(run.train_loss), tuple(run.val_loss), run.best_epoch,
                           len(run.train_loss), run.stopped_early, time.perf_counter() - start,
                           n_samples, len(prob.train), len(prob.val), fit.val_rmse,
-                          fit.ols_rmse, fit.fallback, fit.refitted)
+                          fit.ols_rmse, fit.fallback, fit.refitted, fit.roughness, fit.rough)
 
 
 def _metadata(config: TrainingConfig, report: TrainingReport) -> dict[str, Any]:
@@ -794,7 +896,9 @@ def _metadata(config: TrainingConfig, report: TrainingReport) -> dict[str, Any]:
             'best_epoch': report.best_epoch, 'refitted': report.refitted,
             'validation_rmse': report.validation_rmse,
             'ols_validation_rmse': report.ols_validation_rmse,
-            'fallback_outputs': list(report.fallback_outputs)}
+            'fallback_outputs': list(report.fallback_outputs),
+            'slope_roughness': report.slope_roughness,
+            'rough_outputs': list(report.rough_outputs)}
 
 
 def fit_model(samples: SampleSet, config: TrainingConfig, *,
@@ -821,7 +925,8 @@ def fit_model(samples: SampleSet, config: TrainingConfig, *,
         generator = torch.Generator().manual_seed(config.seed)
         if validation is None:
             prob, in_scaler, out_scaler = _prepare(samples, config, _split(samples, config))
-            fit = _fit(samples, prob, in_scaler, out_scaler, config, warm=None,
+            fit = _fit(samples, prob, in_scaler, out_scaler, config,
+                       noise=samples.noise_variance(), warm=None,
                        generator=generator, deadline=None, progress=progress)
         else:
             held = _check_samples(validation.select(samples.input_names,
@@ -832,7 +937,8 @@ def fit_model(samples: SampleSet, config: TrainingConfig, *,
                                                                     index[len(samples):]))
             prob.slope_all, prob.intercept_all = prob.slope, prob.intercept
             fit = _fit(joined, prob, in_scaler, out_scaler, replace(config, refit=False),
-                       warm=None, generator=generator, deadline=None, progress=progress)
+                       noise=samples.noise_variance(), warm=None, generator=generator,
+                       deadline=None, progress=progress)
     report = _report(fit, prob, len(samples), start)
     model = _build(fit.net, samples, in_scaler, out_scaler, config, 0,
                    _metadata(config, report))
@@ -877,6 +983,7 @@ class IncrementalTrainer:
         self.input_names = tuple(input_names)
         self.output_names = tuple(output_names)
         self.buffer = CoverageBuffer(buffer_size, len(self.input_names), len(self.output_names))
+        self._noise = NoiseMeter(len(self.input_names), buffer_size)
         self._model: Optional[AeroModel] = None
         self._generator = torch.Generator().manual_seed(config.seed)
         self.last_report: Optional[TrainingReport] = None
@@ -920,6 +1027,7 @@ class IncrementalTrainer:
         s = _finite(samples.select(self.input_names, self.output_names))
         if len(s):
             self.buffer.add(s.stamps, s.inputs, s.coefficients, s.weights)
+            self._noise.add(s.inputs)
         return len(s)
 
     def ready(self, min_samples: int) -> bool:
@@ -927,9 +1035,10 @@ class IncrementalTrainer:
         return len(self.buffer) >= max(int(min_samples), len(self.input_names) + 3)
 
     def samples(self) -> SampleSet:
-        """The buffered samples, in arrival order."""
+        """The buffered samples, in arrival order, with the noise measured on their stream."""
         stamps, x, y, w, _ = self.buffer.arrays()
-        return SampleSet(stamps, x, y, self.input_names, self.output_names, w)
+        return SampleSet(stamps, x, y, self.input_names, self.output_names, w,
+                         input_noise=self._noise.variance())
 
     def update(self, time_budget_s: float) -> Optional[AeroModel]:
         """Retrain for at most ``time_budget_s`` s; the improved model, or None.
@@ -942,7 +1051,8 @@ class IncrementalTrainer:
         start = time.perf_counter()
         config = self.config
         stamps, x, y, w, sequence = self.buffer.arrays()
-        samples = SampleSet(stamps, x, y, self.input_names, self.output_names, w)
+        samples = SampleSet(stamps, x, y, self.input_names, self.output_names, w,
+                            input_noise=self._noise.variance())
         current = self._model
         with torch_threads(1):
             gap = min(_residual_lag(samples), self.validation_block // 2)
@@ -951,7 +1061,8 @@ class IncrementalTrainer:
             prob, in_scaler, out_scaler = _prepare(samples, config, split)
             warm = (None if current is None
                     else current.rescaled_state(in_scaler, out_scaler))
-            fit = _fit(samples, prob, in_scaler, out_scaler, config, warm=warm,
+            fit = _fit(samples, prob, in_scaler, out_scaler, config,
+                       noise=samples.noise_variance(), warm=warm,
                        generator=self._generator, deadline=start + time_budget_s,
                        progress=None)
             if warm is not None and len(prob.val):

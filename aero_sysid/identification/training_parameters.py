@@ -55,6 +55,10 @@ TRAINING_SPECS = (
     ParameterSpec('training.guard_ols', _DEFAULT_TRAINING.guard_ols,
                   'fall back to least squares per coefficient where the network validates '
                   'worse'),
+    ParameterSpec('training.roughness_limit', _DEFAULT_TRAINING.roughness_limit,
+                  'hand a coefficient to least squares when one of its slopes changes by more '
+                  'than this share of its size across one input-noise std (inf: never)',
+                  minimum=0.0),
 )
 
 

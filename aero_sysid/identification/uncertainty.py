@@ -15,9 +15,11 @@ Two parts, added as variances:
   prediction variance [1, x] Cov [1, x]ᵀ.
 - Errors in variables (derivatives only): noise on the measured inputs biases every slope
   toward zero, by b = −(X̃ᵀX̃/N)⁻¹ Σ_n β for centred regressors X̃, input-noise covariance Σ_n
-  (diagonal) and slopes β. Σ_n is measured from the samples (:func:`input_noise_variance`) and
-  |b| is added as one more standard deviation. On the shipped noisy flights this bias, not the
-  label noise, is most of the derivative error (Cm_q̂: predicted 0.40, measured 0.42).
+  (diagonal) and slopes β. Σ_n is the training samples' noise variance
+  (:meth:`~aero_sysid.sampling.samples.SampleSet.noise_variance`: measured before the offline
+  smoothing where there was one) and |b| is added as one more standard deviation. On the
+  shipped noisy flights this bias, not the label noise, is most of the derivative error
+  (Cm_q̂: predicted 0.40, measured 0.42).
 - Model disagreement (derivatives only): where the network's flight-mean slope and the OLS
   slope on the same samples differ by more than :data:`Z_DISAGREE` Cramér–Rao standard errors
   and :data:`REL_DISAGREE` of the OLS slope (:func:`slope_disagreements`), their difference is
@@ -102,28 +104,6 @@ class NoiseModel:
                 + self.disagreement ** 2)
 
 
-# Lag (samples) of the differences that measure input noise: the sampler's interpolation
-# correlates the noise of neighbouring samples (autocorrelation about 0.7 at lag 1 and 0.2 at
-# lag 2 on the shipped noisy flights), so lag-1 differences see a tenth of it; at lag 2 the
-# estimate is 70-80 % of the true noise variance of alpha, airspeed, elevator and throttle.
-NOISE_LAG = 2
-
-
-def input_noise_variance(inputs: np.ndarray, lag: int = NOISE_LAG) -> np.ndarray:
-    """Noise variance (n_in,) of time-ordered inputs (N, n_in), in the inputs' units squared.
-
-    From the lag-``lag`` second differences x(t + 2L) − 2 x(t + L) + x(t), whose variance is
-    6 σ² for white noise while a smooth signal contributes little; taken robustly (1.4826 ×
-    median absolute deviation) so steps, manoeuvre edges and joins between flights do not count.
-    """
-    x = np.asarray(inputs, dtype=float)
-    if len(x) <= 2 * lag:
-        return np.zeros(x.shape[1])
-    d2 = x[2 * lag:] - 2.0 * x[lag:-lag] + x[:-2 * lag]
-    mad = np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
-    return (1.4826 * mad) ** 2 / 6.0
-
-
 # A network slope "disagrees" with least squares when its flight mean differs from the OLS slope
 # by more than both of these: Z_DISAGREE Cramér–Rao standard errors (not chance) and
 # REL_DISAGREE of the OLS slope (not a small nonlinear correction). Measured (flight-mean slope
@@ -175,7 +155,7 @@ def noise_model(model: AeroModel, samples: SampleSet) -> NoiseModel:
     slopes = ols.theta[:, 1:]                                             # β (n_out, n_in)
     centred = s.inputs - s.inputs.mean(axis=0)
     spread = centred.T @ centred / len(s)                                 # X̃ᵀX̃/N
-    bias = -np.linalg.solve(spread, input_noise_variance(s.inputs)[:, None] * slopes.T).T
+    bias = -np.linalg.solve(spread, s.noise_variance()[:, None] * slopes.T).T
     gap = np.where(disagree, np.abs(mean - slopes), 0.0)
     return NoiseModel(fit.covariance, fit.residual_std, bias, len(s), gap)
 

@@ -130,6 +130,16 @@ def noise_gain(window: int, order: int, mode: str) -> float:
     return float(np.linalg.norm(derivative_weights(offsets - at, order)))
 
 
+def smoothing_gain(window: int, order: int) -> float:
+    """Smoothed-value noise std per unit sample noise std on a uniform grid (window centre).
+
+    White noise of std σ leaves :func:`smooth` with std ``σ · smoothing_gain``: the 2-norm of
+    the centred value weights (0.46 for window 11, order 3).
+    """
+    offsets = np.arange(window, dtype=float) - (window - 1) // 2
+    return float(np.linalg.norm(value_weights(offsets, order)))
+
+
 def delay_samples(window: int, mode: str) -> int:
     """Sample periods between a sample's arrival and its derivative being known."""
     return (window - 1) // 2 if mode == 'centred' else 0

@@ -41,6 +41,7 @@ from aero_sysid.sampling.differentiation import (
     MODES,
     odd_window,
     smooth,
+    smoothing_gain,
     StreamingDifferentiator,
 )
 from aero_sysid.sampling.rates import stream_periods
@@ -763,6 +764,10 @@ def smooth_samples(samples: SampleSet, span: float, max_gap: float) -> SampleSet
     Per run of samples whose stamps are at most ``max_gap`` s apart; the window is the odd
     number of samples spanning ``span`` at the samples' median period (at least
     ``SMOOTHING_ORDER + 2``). Runs shorter than the window are left as they are.
+
+    The inputs' noise variance is measured before smoothing (unless already set) and kept,
+    scaled by the smoother's variance gain, as ``input_noise``: after smoothing the noise is
+    no longer white at the sample rate, so it cannot be measured from the smoothed inputs.
     """
     if span <= 0.0 or len(samples) < 2:
         return samples
@@ -773,4 +778,6 @@ def smooth_samples(samples: SampleSet, span: float, max_gap: float) -> SampleSet
     for lo, hi in zip(bounds[:-1], bounds[1:]):
         data[lo:hi] = smooth(samples.stamps[lo:hi], data[lo:hi], window, SMOOTHING_ORDER)
     n_in = samples.inputs.shape[1]
-    return replace(samples, inputs=data[:, :n_in], coefficients=data[:, n_in:])
+    noise = samples.noise_variance() * smoothing_gain(window, SMOOTHING_ORDER) ** 2
+    return replace(samples, inputs=data[:, :n_in], coefficients=data[:, n_in:],
+                   input_noise=noise)

@@ -42,7 +42,10 @@ class SampleSet:
 
     ``stamps``: (N,) s; ``inputs``: (N, n_in) in the units of each input name (rad, m/s, ...);
     ``coefficients``: (N, n_out), non-dimensional; ``weights``: (N,) >= 0 or None (uniform);
-    ``flags``: (N,) int bit sets of :data:`FLAG_NAMES`, or None (not recorded).
+    ``flags``: (N,) int bit sets of :data:`FLAG_NAMES`, or None (not recorded);
+    ``input_noise``: (n_in,) each input's noise variance at a sample (units²) where it was
+    measured before the inputs were filtered (:func:`~aero_sysid.sampling.sampler.smooth_samples`),
+    or None: :meth:`noise_variance` measures it from the inputs.
     """
 
     stamps: np.ndarray
@@ -52,6 +55,7 @@ class SampleSet:
     coefficient_names: tuple[str, ...]
     weights: Optional[np.ndarray] = None
     flags: Optional[np.ndarray] = None
+    input_noise: Optional[np.ndarray] = None
 
     def __post_init__(self) -> None:
         n = np.shape(self.stamps)[0] if np.ndim(self.stamps) == 1 else -1
@@ -67,6 +71,9 @@ class SampleSet:
             raise ValueError(f'weights shape {np.shape(self.weights)} != ({n},)')
         if self.flags is not None and np.shape(self.flags) != (n,):
             raise ValueError(f'flags shape {np.shape(self.flags)} != ({n},)')
+        if self.input_noise is not None and np.shape(self.input_noise) != (len(self.input_names),):
+            raise ValueError(f'input_noise shape {np.shape(self.input_noise)} != '
+                             f'({len(self.input_names)},)')
 
     def __len__(self) -> int:
         return int(np.shape(self.stamps)[0])
@@ -92,7 +99,19 @@ class SampleSet:
         out_idx = [self.coefficient_names.index(n) for n in outs]
         return replace(self, inputs=self.inputs[:, in_idx],
                        coefficients=self.coefficients[:, out_idx],
-                       input_names=ins, coefficient_names=outs)
+                       input_names=ins, coefficient_names=outs,
+                       input_noise=None if self.input_noise is None
+                       else self.input_noise[in_idx])
+
+    def noise_variance(self) -> np.ndarray:
+        """Each input's noise variance (n_in,) in its units squared.
+
+        :attr:`input_noise` where set; otherwise measured from the (time-ordered) inputs by
+        :func:`measured_noise_variance`, which sees only noise that is white at the sample rate.
+        """
+        if self.input_noise is not None:
+            return np.asarray(self.input_noise, dtype=float)
+        return measured_noise_variance(self.inputs)
 
     def subset(self, index: np.ndarray) -> 'SampleSet':
         """The samples at a boolean mask or integer index array."""
@@ -118,10 +137,71 @@ class SampleSet:
         flags = None
         if all(s.flags is not None for s in sets):
             flags = np.concatenate([s.flags for s in sets])
+        noise = None
+        if any(s.input_noise is not None for s in sets):   # the sets' sample-weighted mean
+            sizes = np.array([len(s) for s in sets], dtype=float)
+            noise = (sizes @ np.stack([s.noise_variance() for s in sets])) / max(sizes.sum(), 1.0)
         return SampleSet(np.concatenate([s.stamps for s in sets]),
                          np.concatenate([s.inputs for s in sets]),
                          np.concatenate([s.coefficients for s in sets]),
-                         first.input_names, first.coefficient_names, weights, flags)
+                         first.input_names, first.coefficient_names, weights, flags, noise)
+
+
+# Lag (samples) of the differences that measure input noise: the sampler's interpolation
+# correlates the noise of neighbouring samples (autocorrelation about 0.7 at lag 1 and 0.2 at
+# lag 2 on the shipped noisy flights), so lag-1 differences see a tenth of it; at lag 2 the
+# estimate is 70-80 % of the true noise variance of alpha, airspeed, elevator and throttle.
+NOISE_LAG = 2
+
+
+def measured_noise_variance(inputs: np.ndarray, lag: int = NOISE_LAG) -> np.ndarray:
+    """Noise variance (n_in,) of time-ordered inputs (N, n_in), in the inputs' units squared.
+
+    From the lag-``lag`` second differences x(t + 2L) − 2 x(t + L) + x(t), whose variance is
+    6 σ² for white noise while a smooth signal contributes little; taken robustly (1.4826 ×
+    median absolute deviation) so steps, manoeuvre edges and joins between flights do not count.
+    """
+    x = np.asarray(inputs, dtype=float)
+    return _noise_of(_second_differences(x, lag), x.shape[1])
+
+
+def _second_differences(x: np.ndarray, lag: int) -> np.ndarray:
+    """x(t + 2L) − 2 x(t + L) + x(t), (N − 2L, n) (empty when N <= 2L)."""
+    if len(x) <= 2 * lag:
+        return np.zeros((0, x.shape[1]))
+    return x[2 * lag:] - 2.0 * x[lag:-lag] + x[:-2 * lag]
+
+
+def _noise_of(d2: np.ndarray, n: int) -> np.ndarray:
+    """White-noise variance (n,) behind second differences d2: (1.4826 MAD)² / 6; 0 if none."""
+    if not len(d2):
+        return np.zeros(n)
+    mad = np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
+    return (1.4826 * mad) ** 2 / 6.0
+
+
+class NoiseMeter:
+    """:func:`measured_noise_variance` of a stream of time-ordered batches of inputs.
+
+    The batches are joined as one series (a batch's first differences reach back into the
+    previous one), and the variance is measured over the last ``capacity`` second differences:
+    what an on-line trainer needs, whose buffer is thinned and so no longer a time series.
+    """
+
+    def __init__(self, n_inputs: int, capacity: int = 20000, lag: int = NOISE_LAG) -> None:
+        self._lag, self._capacity = int(lag), int(capacity)
+        self._tail = np.zeros((0, n_inputs))
+        self._d2 = np.zeros((0, n_inputs))
+
+    def add(self, inputs: np.ndarray) -> None:
+        """Append the inputs (N, n_inputs) that follow the previous batch in time."""
+        x = np.concatenate([self._tail, np.asarray(inputs, dtype=float)])
+        self._d2 = np.concatenate([self._d2, _second_differences(x, self._lag)])[-self._capacity:]
+        self._tail = x[-2 * self._lag:]
+
+    def variance(self) -> np.ndarray:
+        """Noise variance (n_inputs,) of the stream so far (zeros before 2 lag + 1 inputs)."""
+        return _noise_of(self._d2, self._tail.shape[1])
 
 
 @dataclass(frozen=True)

@@ -255,7 +255,8 @@ def training_samples(path: Path, settings: OfflineSettings,
         if np.any(index < 0):
             raise BagError(f'{path}: {topic} has no message at {np.sum(index < 0)} sample stamps')
         columns.append(np.stack([truth[topic].get(n)[index] for n in names], axis=1))
-    return samples, replace(samples, inputs=columns[0], coefficients=columns[1])
+    # The truth inputs carry none of the measured inputs' noise: it is measured from them.
+    return samples, replace(samples, inputs=columns[0], coefficients=columns[1], input_noise=None)
 
 
 def check_flight(path: Path, settings: OfflineSettings, group: Group) -> Flight:

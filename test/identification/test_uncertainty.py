@@ -22,7 +22,6 @@ from aero_sysid.identification.checkpoint import model_from_bytes, model_to_byte
 from aero_sysid.identification.envelope import Envelope
 from aero_sysid.identification.model import AeroModel, ModelConfig, Standardiser
 from aero_sysid.identification.uncertainty import (
-    input_noise_variance,
     METADATA_KEY,
     NoiseModel,
     slope_disagreements,
@@ -104,16 +103,6 @@ def test_noise_model_of_a_linear_model_is_the_ols_cramer_rao_covariance():
     np.testing.assert_allclose(noise.residual_std, ols.residual_std, rtol=1e-9)
     # Noise-free smooth inputs: no errors-in-variables bias beyond 1e-3 of any slope.
     assert np.all(np.abs(noise.slope_bias) <= 1e-3 * np.abs(ols.theta[:, 1:]).max())
-
-
-def test_input_noise_variance_recovers_white_noise_on_a_smooth_signal():
-    rng = np.random.default_rng(0)
-    t = np.arange(20000) * 0.01
-    x = np.column_stack([np.sin(0.7 * t) + 0.01 * rng.normal(size=t.size),
-                         3.0 * np.sin(0.2 * t) + 0.002 * rng.normal(size=t.size)])
-    # The MAD of 20000 Gaussian second differences has a ~1.1 % standard error (variance:
-    # ~2.2 %); 8 % is more than 3σ, and the signal's lag-2 curvature adds < 1e-3 of the noise.
-    assert input_noise_variance(x) == pytest.approx([1e-4, 4e-6], rel=0.08)
 
 
 def test_a_model_without_a_noise_model_has_nan_sigma_and_the_noise_model_survives_a_checkpoint():
@@ -210,7 +199,10 @@ def test_slope_disagreements_name_the_nonlinear_slope_with_both_means():
     q_hat, elevator = rng.uniform(-1.0, 1.0, size=(2, n))
     x = np.column_stack([alpha, q_hat, elevator])
     y = np.column_stack([alpha ** 6, 0.5 * q_hat - elevator]) + rng.normal(size=(n, 2)) * 1e-3
-    data = SampleSet(np.arange(n) * 0.02, x, y, ('alpha', 'q_hat', 'elevator'), ('CL', 'Cm'))
+    # α in random order is no time series: measured by its lag-2 differences, its sample-to-
+    # sample jumps would count as input noise. The inputs are exact here, and say so.
+    data = SampleSet(np.arange(n) * 0.02, x, y, ('alpha', 'q_hat', 'elevator'), ('CL', 'Cm'),
+                     input_noise=np.zeros(3))
     model, _ = fit_model(data, dc_replace(TrainingConfig(hidden=(24, 24), ensemble=1),
                                           max_epochs=1500, patience=None))
     found = slope_disagreements(model, data)

@@ -8,9 +8,9 @@ import pytest
 from aero_sysid.errors import ConfigError
 from aero_sysid.identification.baselines import OlsModel
 from aero_sysid.parameters import load_vehicle
-from aero_sysid.sampling.differentiation import smooth, value_weights
+from aero_sysid.sampling.differentiation import smooth, smoothing_gain, value_weights
 from aero_sysid.sampling.sampler import OFFLINE_DEFAULTS, SamplerConfig, smooth_samples
-from aero_sysid.sampling.samples import SampleSet
+from aero_sysid.sampling.samples import measured_noise_variance, NoiseMeter, SampleSet
 from aero_sysid.shipped import shipped_path
 from aero_sysid.studies import rpv_study
 
@@ -42,6 +42,47 @@ def test_white_noise_leaves_with_the_norm_of_the_weights():
     # is correlated over 11 samples (about 3600 independent values): the std's standard error
     # is about 1.2 %, so 5 % is four of them.
     assert np.std(out) == pytest.approx(np.linalg.norm(PUBLISHED[11]), rel=0.05)
+
+
+def test_smoothing_gain_is_the_norm_of_the_published_weights():
+    # sqrt(89/429) from table I's 11-point cubic; rounding of a 4x11 pseudo-inverse only.
+    assert smoothing_gain(11, 3) == pytest.approx(np.linalg.norm(PUBLISHED[11]), rel=1e-12)
+
+
+def test_measured_noise_variance_recovers_white_noise_on_a_smooth_signal():
+    rng = np.random.default_rng(0)
+    t = np.arange(20000) * 0.01
+    x = np.column_stack([np.sin(0.7 * t) + 0.01 * rng.normal(size=t.size),
+                         3.0 * np.sin(0.2 * t) + 0.002 * rng.normal(size=t.size)])
+    # The MAD of 20000 Gaussian second differences has a ~1.1 % standard error (variance:
+    # ~2.2 %); 8 % is more than 3σ, and the signal's lag-2 curvature adds < 1e-3 of the noise.
+    assert measured_noise_variance(x) == pytest.approx([1e-4, 4e-6], rel=0.08)
+
+
+def test_smoothed_samples_carry_the_noise_they_were_measured_with():
+    rng = np.random.default_rng(3)
+    t = np.arange(20000) * 0.01
+    clean = np.column_stack([np.sin(0.7 * t), 3.0 * np.sin(0.2 * t)])
+    sigma = np.array([0.01, 0.002])
+    samples = SampleSet(t, clean + sigma * rng.standard_normal(clean.shape),
+                        clean[:, :1], ('alpha', 'airspeed'), ('CL',))
+    out = smooth_samples(samples, 0.1, 0.1)           # 11 samples at 100 Hz: gain² 89/429
+    left = np.var((out.inputs - clean)[100:-100], axis=0)
+    # The noise left in the smoothed inputs is sigma² x 89/429 (the smoothed noise is
+    # correlated over 11 samples, ~1800 independent values: the variance's standard error is
+    # ~3.3 %; 12 % is over 3 of them plus the 8 % of the raw measurement above).
+    np.testing.assert_allclose(left, sigma ** 2 * 89 / 429, rtol=0.12)
+    np.testing.assert_allclose(out.noise_variance(), left, rtol=0.12)
+    # Measured again from the smoothed inputs, the same rule sees a fifth of it (0.20 here):
+    # the lag-2 differences of smoothed noise are mostly cancelled.
+    assert np.all(measured_noise_variance(out.inputs) < 0.3 * left)
+    # Selecting reorders it; joining two sets averages it by their sizes.
+    assert out.select(('airspeed', 'alpha'), ()).noise_variance() == pytest.approx(
+        out.noise_variance()[::-1], rel=1e-15)
+    joined = SampleSet.concatenate([out, replace(out.subset(np.arange(100)),
+                                                 input_noise=np.zeros(2))])
+    assert joined.noise_variance() == pytest.approx(out.noise_variance() * 20000 / 20100,
+                                                    rel=1e-12)
 
 
 def test_runs_are_smoothed_apart_and_short_ones_are_kept():
@@ -94,3 +135,20 @@ def test_smoothing_sharpens_least_squares_on_the_shipped_noisy_flight():
     # Every assessed slope improves (measured 1.3-2.5x for the pitch derivatives, 130x CL_alpha).
     for k in raw:
         assert smoothed[k] < 0.8 * raw[k], k
+
+
+def test_a_noise_meter_joins_batches_into_one_series():
+    rng = np.random.default_rng(4)
+    t = np.arange(20000) * 0.01
+    x = np.column_stack([np.sin(0.7 * t) + 0.01 * rng.normal(size=t.size),
+                         3.0 * np.sin(0.2 * t) + 0.002 * rng.normal(size=t.size)])
+    meter = NoiseMeter(2, capacity=len(x))
+    for lo in range(0, len(x), 3):                  # batches shorter than one difference
+        meter.add(x[lo:lo + 3])
+    # The same series, the same differences: the one-shot measurement to rounding.
+    np.testing.assert_allclose(meter.variance(), measured_noise_variance(x), rtol=1e-12)
+    # A bounded memory measures the last `capacity` differences only.
+    short = NoiseMeter(2, capacity=1000)
+    short.add(x)
+    np.testing.assert_allclose(short.variance(), measured_noise_variance(x[-1004:]), rtol=1e-12)
+    assert np.all(NoiseMeter(2).variance() == 0.0)

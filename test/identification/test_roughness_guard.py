@@ -1,0 +1,136 @@
+"""The roughness guard: slopes that vary on the scale of the input noise go to least squares."""
+
+from dataclasses import replace
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from aero_sysid.identification.baselines import OlsModel
+from aero_sysid.identification.network import EnsembleMLP
+from aero_sysid.identification.training import (
+    fit_model,
+    IncrementalTrainer,
+    slope_roughness,
+    SLOPE_SIZE,
+    TrainingConfig,
+)
+from aero_sysid.sampling.samples import SampleSet
+
+CONFIG = TrainingConfig(hidden=(32, 32), weight_decay=1e-5, ensemble=1, max_epochs=800,
+                        validation_blocks=3, seed=0)
+LIFT_SLOPE = 5.0      # /rad, the synthetic flights' truth
+TRIM = 0.05           # rad
+VANE_NOISE = 0.001    # rad
+
+
+def _flight(alpha: np.ndarray, lift: np.ndarray, seed: int) -> SampleSet:
+    """50 Hz samples of (alpha, airspeed) → CL: vane noise on α, label noise 0.002, no V effect."""
+    rng = np.random.default_rng(seed)
+    n = len(alpha)
+    inputs = np.column_stack([alpha + VANE_NOISE * rng.standard_normal(n),
+                              40.0 + 0.05 * rng.standard_normal(n)])
+    labels = (lift + 0.002 * rng.standard_normal(n))[:, None]
+    return SampleSet(np.arange(n) * 0.02, inputs, labels, ('alpha', 'airspeed'), ('CL',))
+
+
+def calm_flight(seed: int = 0) -> SampleSet:
+    """A calm-air flight test: at trim (α spread half the vane noise) but for five short pulls."""
+    rng = np.random.default_rng(seed + 100)
+    alpha = TRIM + 0.0005 * rng.standard_normal(3000)
+    for c in range(5):
+        start = 300 + 550 * c
+        alpha[start:start + 60] += 0.04 * np.sin(np.linspace(0.0, np.pi, 60)) * (-1) ** c
+    return _flight(alpha, 0.2 + LIFT_SLOPE * alpha, seed)
+
+
+def stall_flight(seed: int = 0) -> SampleSet:
+    """Slow sweeps over 0-16° with a lift break above 10° (a real, wide nonlinearity)."""
+    t = np.arange(3000) * 0.02
+    alpha = np.radians(8.0) * (1.0 + np.sin(2.0 * np.pi * t / 20.0))
+    lift = 0.2 + LIFT_SLOPE * alpha - 120.0 * np.maximum(alpha - np.radians(10.0), 0.0) ** 2
+    return _flight(alpha, lift, seed)
+
+
+def test_slope_roughness_is_the_analytic_change_of_one_tanh_units_slope():
+    net = EnsembleMLP(2, 1, (1,), linear_path=True)
+    c, w, b = 0.7, 3.0, 0.4
+    with torch.no_grad():
+        net.weights[0][:] = torch.tensor([[[w, 0.0]]])     # the unit sees input 0 only
+        net.biases[0][:] = b
+        net.weights[1][:] = c
+        net.biases[1][:] = 0.0
+        net.linear[:] = torch.tensor([[[0.2, 0.5]]])
+    x = np.random.default_rng(0).uniform(-1.5, 1.5, (400, 2))
+    sigma = np.array([0.05, 0.1])
+    rough, size = slope_roughness(net, torch.from_numpy(x), sigma, ())
+
+    def slope(x0: np.ndarray) -> np.ndarray:                # d/dx0 of 0.2 x0 + c tanh(w x0 + b)
+        return 0.2 + c * w / np.cosh(w * x0 + b) ** 2
+    change = np.median(np.abs(slope(x[:, 0] + sigma[0]) - slope(x[:, 0] - sigma[0])))
+    rms = np.sqrt(np.mean(slope(x[:, 0]) ** 2))
+    # Central differences with a 1e-4 step: truncation ~ h² w³ c ~ 2e-7 of a slope of ~2.
+    assert size[0, 0] == pytest.approx(rms, rel=1e-6)
+    assert rough[0, 0] == pytest.approx(change / rms, rel=1e-5)
+    # Input 1 enters linearly through the path only: a constant slope, no roughness.
+    assert size[0, 1] == pytest.approx(0.5, rel=1e-6)
+    assert rough[0, 1] == pytest.approx(0.0, abs=1e-6)
+    # An input the MLP is told not to see is not judged at all.
+    assert slope_roughness(net, torch.from_numpy(x), sigma, (0,))[0][0, 0] == 0.0
+
+
+def test_a_lift_slope_flattened_at_trim_goes_to_least_squares():
+    samples = calm_flight()
+    ols = OlsModel.fit(samples)
+    unguarded, report = fit_model(samples, replace(CONFIG, roughness_limit=math.inf))
+    at_trim = np.abs(samples.input('alpha') - TRIM) < 2 * VANE_NOISE
+    slope = unguarded.evaluate(samples.inputs)[1][at_trim, 0, 0]
+    # Without the guard the network validates better and is kept, but it has learnt the best
+    # predictor from a noisy vane: flat where the flight sat (the mechanism, measured on JSBSim
+    # calm-air flights), under half the truth at trim.
+    assert report.fallback_outputs == ()
+    assert np.median(slope) < 0.5 * LIFT_SLOPE
+    assert report.slope_roughness['CL']['alpha'] > 1.0
+    guarded, report = fit_model(samples, CONFIG)
+    assert report.fallback_outputs == report.rough_outputs == ('CL',)
+    # The guarded model is OLS: its slope is the least-squares slope everywhere (numpy's OLS
+    # against the network's linear path in torch: rounding), which errors in variables bias
+    # by the noise-to-spread ratio only (here 1.3 %).
+    jac = guarded.evaluate(samples.inputs)[1][:, 0, 0]
+    np.testing.assert_allclose(jac, ols.theta[0, 1], rtol=1e-9)
+    assert ols.theta[0, 1] == pytest.approx(LIFT_SLOPE, rel=0.03)
+
+
+def test_a_lift_break_wider_than_the_noise_keeps_the_network():
+    samples = stall_flight()
+    model, report = fit_model(samples, CONFIG)
+    assert report.fallback_outputs == report.rough_outputs == ()
+    # The α slope changes by well under 1 % of its size across ± one vane-noise σ (a break
+    # over degrees, not over the noise); airspeed, which CL does not depend on, has a rough
+    # but negligible slope and is not judged.
+    assert report.slope_roughness['CL']['alpha'] < 0.05
+    jac = model.evaluate(samples.inputs)[1]
+    speed_size = np.sqrt(np.mean(jac[:, 0, 1] ** 2)) * np.std(samples.input('airspeed'))
+    assert speed_size / np.std(samples.coefficient('CL')) < SLOPE_SIZE
+    # And the network, not OLS's one slope, has the break: above 12° the true slope is
+    # 5 - 240 (α - 10°), at least 1.4/rad below OLS's.
+    high = samples.input('alpha') > np.radians(12.0)
+    truth = LIFT_SLOPE - 240.0 * (samples.input('alpha')[high] - np.radians(10.0))
+    ols = OlsModel.fit(samples).theta[0, 1]
+    network_error = np.median(np.abs(jac[high, 0, 0] - truth))
+    assert network_error < 0.25 * np.median(np.abs(ols - truth))
+
+
+def test_the_on_line_trainer_measures_the_noise_on_its_stream_and_guards_the_same_way():
+    samples = calm_flight()
+    trainer = IncrementalTrainer(CONFIG, samples.input_names, samples.coefficient_names,
+                                 buffer_size=4000, validation_block=250)
+    for lo in range(0, len(samples), 50):            # the sampler's batches, in time order
+        trainer.add(samples.subset(np.arange(lo, min(lo + 50, len(samples)))))
+    # The noise of the stream, not of the buffer: the one-shot measurement of the same series.
+    np.testing.assert_allclose(trainer.samples().noise_variance(), samples.noise_variance(),
+                               rtol=1e-12)
+    # 3000 rows: the roughness is measured on 2048 of them, evenly spaced (the time budget).
+    assert trainer.update(time_budget_s=60.0) is not None
+    assert trainer.last_report.rough_outputs == ('CL',)
