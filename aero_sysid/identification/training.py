@@ -68,7 +68,8 @@ REFIT_DRIFT = 0.5
 # its RMS size. Measured, the largest judged slope of each output the validation guard kept
 # (the noise of the samples before smoothing, times the smoother's gain, where they were
 # smoothed): the package's own shipped flights, quick settings, seeds 0-4, at most 0.27
-# (CD/elevator, turbulent; CL at most 0.083, Cm 0.032); JSBSim development aircraft fitted on
+# (CD/elevator, turbulent; CL at most 0.083, Cm 0.032; with the full settings the turbulent CD
+# crosses the limit and goes to OLS, NRMS 0.77 -> 0.82); JSBSim development aircraft fitted on
 # turbulent flights, seeds 0-2, at most 0.25 (737 Cl/alpha); fitted on calm-air flights, where
 # the network's pitch slopes come out flat at trim and wrong on the check flight, CL and Cm
 # 0.32-0.68 on pa28, c310, T37 and 737 Cm, but 0.22-0.25 on two of A4's three Cm fits and
