@@ -80,8 +80,8 @@ ROUGHNESS_LIMIT = 0.3
 # rough by nature, and says nothing about the slopes that carry the output.
 SLOPE_SIZE = 0.05
 # Training rows the on-line trainer measures the roughness on (evenly spaced; off-line: all).
-# Measured: 5000 rows of 5 inputs, 32x32 x3 members, cost 0.4-0.7 s on one core, against the
-# trainer's default 0.5 s budget per update; the median over 2048 rows moves by a few %.
+# Measured: 5000 rows of 5 inputs, 32x32 x3 members, cost 0.25 s, against the trainer's
+# default 0.5 s budget per update; the median over 2048 rows moves by a few %.
 ONLINE_ROUGHNESS_ROWS = 2048
 
 
@@ -639,60 +639,56 @@ def _guard(net: EnsembleMLP, prob: _Problem, out_scaler: Standardiser,
     return rmse(pred), rmse(ols), lose
 
 
-# Step (standardised input units) of the central differences that give the slopes of
-# slope_roughness: truncation (h² times the third derivative) and rounding (1e-16 / h) both
-# stay below 1e-8 of a slope.
-SLOPE_STEP = 1e-4
-
-
-def slope_roughness(net: EnsembleMLP, x: torch.Tensor, noise_std: np.ndarray,
-                     linear: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+def slope_roughness(model: AeroModel, inputs: np.ndarray, noise_std: np.ndarray,
+                    linear: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
     """How much each slope changes across ± one input-noise std, and how large it is.
 
-    For the members' mean prediction f in standardised units and σ_j = ``noise_std[j]``
-    (standardised), returns ``roughness`` (n_out, n_in): the median over rows ``x`` of
-    |∂f_k/∂x_j(x + σ_j e_j) − ∂f_k/∂x_j(x − σ_j e_j)| over the RMS of ∂f_k/∂x_j at the rows, and
-    that RMS, ``size`` (n_out, n_in): output standard deviations per input standard deviation.
-    Inputs the MLP does not see (``linear``) or without measured noise, and slopes that are zero
-    at every row, have roughness 0. A slope that varies on the scale of its input's noise is
-    one the data cannot resolve: the noise blurs every feature narrower than σ, and what a
+    For ``model``'s members' mean and σ_j = ``noise_std[j]`` (the inputs' units), returns
+    ``roughness`` (n_out, n_in): the median over the rows ``inputs`` (N, n_in) of
+    |∂f_k/∂x_j(x + σ_j e_j) − ∂f_k/∂x_j(x − σ_j e_j)| over the RMS of ∂f_k/∂x_j at the rows,
+    and that RMS in output standard deviations per input standard deviation (the model's
+    scalers), ``size`` (n_out, n_in). The slopes are the model's forward-mode Jacobians.
+    Inputs the MLP does not see (``linear``) or without measured noise, and slopes that are
+    zero at every row, have roughness 0. A slope that varies on the scale of its input's noise
+    is one the data cannot resolve: the noise blurs every feature narrower than σ, and what a
     flexible fit puts there is the shape of the posterior mean of a noisy input (flat where the
     flight sat at trim, steep in its tails), not the aerodynamics.
     """
-    n_in, n_out = x.shape[1], net.n_outputs
+    x = np.asarray(inputs, dtype=float)
+    n_in, n_out = x.shape[1], len(model.output_names)
     roughness, size = np.zeros((n_out, n_in)), np.zeros((n_out, n_in))
-
-    def slope_at(at: torch.Tensor, j: int) -> np.ndarray:
-        step = torch.zeros(n_in, dtype=x.dtype)
-        step[j] = SLOPE_STEP
-        return ((_mean_prediction(net, at + step) - _mean_prediction(net, at - step))
-                / (2.0 * SLOPE_STEP)).numpy()
+    slopes = model.evaluate(x)[1]                                     # (N, n_out, n_in)
+    scale = (model.config.input_scaler.scale[None, :]
+             / model.config.output_scaler.scale[:, None])             # (n_out, n_in)
     for j in range(n_in):
         if j in linear or not noise_std[j] > 0:
             continue
-        shift = torch.zeros(n_in, dtype=x.dtype)
-        shift[j] = float(noise_std[j])
-        change = np.median(np.abs(slope_at(x + shift, j) - slope_at(x - shift, j)), axis=0)
-        size[:, j] = np.sqrt(np.mean(slope_at(x, j) ** 2, axis=0))
-        roughness[:, j] = np.where(size[:, j] > 0, change / np.where(size[:, j] > 0,
-                                                                     size[:, j], 1.0), 0.0)
+        shift = np.zeros(n_in)
+        shift[j] = noise_std[j]
+        change = np.median(np.abs(model.evaluate(x + shift)[1][:, :, j]
+                                  - model.evaluate(x - shift)[1][:, :, j]), axis=0)
+        rms = np.sqrt(np.mean(slopes[:, :, j] ** 2, axis=0))
+        roughness[:, j] = np.where(rms > 0, change / np.where(rms > 0, rms, 1.0), 0.0)
+        size[:, j] = rms * scale[:, j]
     return roughness, size
 
 
 def _roughness_guard(net: EnsembleMLP, prob: _Problem, noise_std: np.ndarray,
-                     samples: SampleSet, config: TrainingConfig, lose: Sequence[int], *,
+                     samples: SampleSet, scalers: tuple[Standardiser, Standardiser],
+                     config: TrainingConfig, lose: Sequence[int], *,
                      rows: Optional[int]) -> tuple[dict[str, dict[str, float]], list[int]]:
     """The slopes' roughness on the training rows, and the kept outputs too rough to keep.
 
     An output the OLS guard kept is too rough when a slope of size at least
     :data:`SLOPE_SIZE` has roughness above ``config.roughness_limit`` (:func:`slope_roughness`;
-    ``noise_std`` in standardised units). Off with the OLS guard and without a linear path.
+    ``noise_std`` in the inputs' units). Off with the OLS guard and without a linear path.
     ``rows``: measure on at most this many evenly spaced training rows (None: all).
     """
-    train = prob.train
+    train = prob.train.numpy()
     if rows is not None and len(train) > rows:
         train = train[::-(-len(train) // rows)]
-    rough, size = slope_roughness(net, prob.x[train], noise_std, prob.linear_inputs)
+    model = _build(net, samples, *scalers, config, 0, {})
+    rough, size = slope_roughness(model, samples.inputs[train], noise_std, prob.linear_inputs)
     measured = {c: {n: float(rough[k, j]) for j, n in enumerate(samples.input_names)
                     if j not in prob.linear_inputs}
                 for k, c in enumerate(samples.coefficient_names)}
@@ -805,8 +801,8 @@ def _fit(samples: SampleSet, prob: _Problem, in_scaler: Standardiser,
     initial = {k: v.detach().clone() for k, v in net.state_dict().items()}
     run = _train(net, prob, config, deadline=deadline, progress=progress, generator=generator)
     val_rmse, ols_rmse, lose = _guard(net, prob, out_scaler, samples.coefficient_names, config)
-    roughness, rough = _roughness_guard(net, prob, np.sqrt(noise) / in_scaler.scale, samples,
-                                        config, lose,
+    roughness, rough = _roughness_guard(net, prob, np.sqrt(noise), samples,
+                                        (in_scaler, out_scaler), config, lose,
                                         rows=None if deadline is None else ONLINE_ROUGHNESS_ROWS)
     val_rmse.update({samples.coefficient_names[k]: ols_rmse[samples.coefficient_names[k]]
                      for k in rough if samples.coefficient_names[k] in ols_rmse})

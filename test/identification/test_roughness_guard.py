@@ -8,6 +8,8 @@ import pytest
 import torch
 
 from aero_sysid.identification.baselines import OlsModel
+from aero_sysid.identification.envelope import Envelope
+from aero_sysid.identification.model import AeroModel, ModelConfig, Standardiser
 from aero_sysid.identification.network import EnsembleMLP
 from aero_sysid.identification.training import (
     fit_model,
@@ -57,27 +59,33 @@ def test_slope_roughness_is_the_analytic_change_of_one_tanh_units_slope():
     net = EnsembleMLP(2, 1, (1,), linear_path=True)
     c, w, b = 0.7, 3.0, 0.4
     with torch.no_grad():
-        net.weights[0][:] = torch.tensor([[[w, 0.0]]])     # the unit sees input 0 only
+        net.weights[0][:] = torch.tensor([[[w, 0.0]]], dtype=torch.float64)   # input 0 only
         net.biases[0][:] = b
         net.weights[1][:] = c
         net.biases[1][:] = 0.0
-        net.linear[:] = torch.tensor([[[0.2, 0.5]]])
+        net.linear[:] = torch.tensor([[[0.2, 0.5]]], dtype=torch.float64)
     x = np.random.default_rng(0).uniform(-1.5, 1.5, (400, 2))
+    # Output scale 2: the slopes' size is in output standard deviations per input one.
+    config = ModelConfig(('alpha', 'airspeed'), ('CL',), (1,), 'tanh', True, 1,
+                         Standardiser(np.zeros(2), np.ones(2)),
+                         Standardiser(np.zeros(1), np.full(1, 2.0)),
+                         Envelope.from_inputs(x, ('alpha', 'airspeed')))
+    model = AeroModel(config, net.state_dict())
     sigma = np.array([0.05, 0.1])
-    rough, size = slope_roughness(net, torch.from_numpy(x), sigma, ())
+    rough, size = slope_roughness(model, x, sigma, ())
 
-    def slope(x0: np.ndarray) -> np.ndarray:                # d/dx0 of 0.2 x0 + c tanh(w x0 + b)
-        return 0.2 + c * w / np.cosh(w * x0 + b) ** 2
+    def slope(x0: np.ndarray) -> np.ndarray:     # d/dx0 of 2 (0.2 x0 + c tanh(w x0 + b))
+        return 2.0 * (0.2 + c * w / np.cosh(w * x0 + b) ** 2)
     change = np.median(np.abs(slope(x[:, 0] + sigma[0]) - slope(x[:, 0] - sigma[0])))
     rms = np.sqrt(np.mean(slope(x[:, 0]) ** 2))
-    # Central differences with a 1e-4 step: truncation ~ h² w³ c ~ 2e-7 of a slope of ~2.
-    assert size[0, 0] == pytest.approx(rms, rel=1e-6)
-    assert rough[0, 0] == pytest.approx(change / rms, rel=1e-5)
+    # Forward-mode Jacobians against the analytic slope: float64 rounding only.
+    assert size[0, 0] == pytest.approx(rms / 2.0, rel=1e-9)
+    assert rough[0, 0] == pytest.approx(change / rms, rel=1e-9)
     # Input 1 enters linearly through the path only: a constant slope, no roughness.
-    assert size[0, 1] == pytest.approx(0.5, rel=1e-6)
-    assert rough[0, 1] == pytest.approx(0.0, abs=1e-6)
+    assert size[0, 1] == pytest.approx(0.5, rel=1e-9)
+    assert rough[0, 1] == pytest.approx(0.0, abs=1e-9)
     # An input the MLP is told not to see is not judged at all.
-    assert slope_roughness(net, torch.from_numpy(x), sigma, (0,))[0][0, 0] == 0.0
+    assert slope_roughness(model, x, sigma, (0,))[0][0, 0] == 0.0
 
 
 def test_a_lift_slope_flattened_at_trim_goes_to_least_squares():
