@@ -19,8 +19,9 @@ import numpy as np
 
 from aero_sysid.benchmarks import evaluation, node_latency, replay, scaling, training
 from aero_sysid.benchmarks.results import at_least, at_most, ratio, Report, Target, write_profile
+from aero_sysid.benchmarks.timing import time_call
 from aero_sysid.benchmarks.workload import prepare, Workload
-from aero_sysid.identification.training import fit_model
+from aero_sysid.identification.training import fit_model, slope_roughness
 
 Log = Callable[[str], None]
 REALTIME_RATE_HZ = 100.0      # the state rate real time refers to
@@ -88,6 +89,7 @@ def _specs() -> tuple[FigureSpec, ...]:
         FigureSpec(t, 'ols_fit_seconds', '  OLS fit, same samples', 's'),
         FigureSpec(t, 'train_over_ols', '  training / OLS', '×'),
         FigureSpec(t, 'paper_over_train', "  paper's ~5 min / training", '×'),
+        FigureSpec(t, 'roughness_over_train', '  roughness guard / training', '×'),
         FigureSpec(o, 'online_ingest_samples_per_s', 'trainer node: sample ingest while training',
                    'samples/s', at_least(10 * REALTIME_RATE_HZ)),
         FigureSpec(o, 'online_update_period_s', 'trainer node: model-update period', 's',
@@ -232,10 +234,17 @@ def _training(w: Workload, opts: Options) -> _Measured:
                   'nrms': dict(zip(names, r.nrms)), 'met': r.met} for r in res.runs],
         'training_config': w.training_config.to_dict(),
         'training_samples': len(w.training)})
+    # The roughness guard's measure, as training runs it once per fit (every input, all rows).
+    chosen = w.training.select(w.model.input_names)
+    x, noise = chosen.inputs, np.sqrt(chosen.noise_variance())
+    rough_s = time_call(lambda: slope_roughness(w.model, x, noise, ()), blocks=3,
+                        block_s=0.05).median_s
     out.values = {'train_seconds_to_target': res.seconds_to_target,
                   'ols_fit_seconds': res.ols_fit_s,
                   'train_over_ols': ratio(res.seconds_to_target, res.ols_fit_s),
-                  'paper_over_train': ratio(training.PAPER_TRAINING_S, res.seconds_to_target)}
+                  'paper_over_train': ratio(training.PAPER_TRAINING_S, res.seconds_to_target),
+                  'roughness_over_train': ratio(rough_s, res.seconds_to_target)}
+    out.notes['roughness_over_train'] = f'{rough_s:.3f} s on {len(x)} samples'
     met = next((r for r in res.runs if r.met), None)
     nrms = ', '.join(f'{n} {v:.3f}' for n, v in zip(names, met.nrms if met else res.runs[-1].nrms))
     out.notes['train_seconds_to_target'] = (
