@@ -21,7 +21,7 @@ from aero_sysid.benchmarks import evaluation, node_latency, replay, scaling, tra
 from aero_sysid.benchmarks.results import at_least, at_most, ratio, Report, Target, write_profile
 from aero_sysid.benchmarks.timing import time_call
 from aero_sysid.benchmarks.workload import prepare, Workload
-from aero_sysid.identification.training import fit_model, slope_roughness
+from aero_sysid.identification.training import fit_model, slope_roughness, trim_dip
 
 Log = Callable[[str], None]
 REALTIME_RATE_HZ = 100.0      # the state rate real time refers to
@@ -89,7 +89,7 @@ def _specs() -> tuple[FigureSpec, ...]:
         FigureSpec(t, 'ols_fit_seconds', '  OLS fit, same samples', 's'),
         FigureSpec(t, 'train_over_ols', '  training / OLS', '×'),
         FigureSpec(t, 'paper_over_train', "  paper's ~5 min / training", '×'),
-        FigureSpec(t, 'roughness_over_train', '  roughness guard / training', '×'),
+        FigureSpec(t, 'roughness_over_train', '  roughness + trim-dip guards / training', '×'),
         FigureSpec(o, 'online_ingest_samples_per_s', 'trainer node: sample ingest while training',
                    'samples/s', at_least(10 * REALTIME_RATE_HZ)),
         FigureSpec(o, 'online_update_period_s', 'trainer node: model-update period', 's',
@@ -234,11 +234,14 @@ def _training(w: Workload, opts: Options) -> _Measured:
                   'nrms': dict(zip(names, r.nrms)), 'met': r.met} for r in res.runs],
         'training_config': w.training_config.to_dict(),
         'training_samples': len(w.training)})
-    # The roughness guard's measure, as training runs it once per fit (every input, all rows).
+    # The slope guards' measures, as training runs them once per fit (every input, all rows).
     chosen = w.training.select(w.model.input_names)
     x, noise = chosen.inputs, np.sqrt(chosen.noise_variance())
-    rough_s = time_call(lambda: slope_roughness(w.model, x, noise, ()), blocks=3,
-                        block_s=0.05).median_s
+
+    def guards() -> None:
+        slope_roughness(w.model, x, noise, ())
+        trim_dip(w.model.evaluate(x)[1], x, noise, ())
+    rough_s = time_call(guards, blocks=3, block_s=0.05).median_s
     out.values = {'train_seconds_to_target': res.seconds_to_target,
                   'ols_fit_seconds': res.ols_fit_s,
                   'train_over_ols': ratio(res.seconds_to_target, res.ols_fit_s),

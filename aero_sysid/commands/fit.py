@@ -105,8 +105,9 @@ def run(args: argparse.Namespace) -> int:
     fallback = f'; OLS kept for {", ".join(report.fallback_outputs)}' \
         if report.fallback_outputs else ''
     if report.rough_outputs:
-        fallback += (f' ({", ".join(report.rough_outputs)}: the network\'s slopes vary on the '
-                     'scale of the input noise, which this flight cannot resolve)')
+        fallback += (f' ({", ".join(report.rough_outputs)}: the network\'s slopes are not '
+                     'resolved by this flight: they vary on the scale of the input noise or '
+                     'flatten where the flight sat at trim)')
     print(f'aero-sysid fit: {report.epochs} epochs in {report.wall_time_s:.1f} s, validation '
           f'RMSE {rmse}{fallback}; wrote {args.model}')
     print('aero-sysid fit: derivatives at the median condition, ±2σ:')

@@ -18,8 +18,9 @@ Both train an :class:`~aero_sysid.identification.network.EnsembleMLP` on standar
    switched off, leaving OLS (refitted on all samples). Where the aerodynamics are linear the
    network is then OLS, not OLS plus a fit to turbulence; it never loses to OLS on held-out
    data. The roughness guard also hands back a coefficient whose slopes change on the scale
-   of the input noise (``roughness_limit``, :func:`slope_roughness`): held-out data cannot
-   see that failure, since a fit flattened by errors in variables is the better predictor.
+   of the input noise (``roughness_limit``, :func:`slope_roughness`) or flatten where the
+   flight sat at trim (``dip_limit``, :func:`trim_dip`): held-out data cannot see that
+   failure, since a fit flattened by errors in variables is the better predictor.
 5. The refit: the selected configuration is retrained from the same initial weights on all
    samples (validation blocks and gaps included), each member for its selected number of
    epochs, so the final model — like the OLS it is compared with — uses every sample. A refit
@@ -47,7 +48,7 @@ from aero_sysid.identification.envelope import Envelope
 from aero_sysid.identification.model import AeroModel, ModelConfig, Standardiser
 from aero_sysid.identification.network import ACTIVATIONS, EnsembleMLP
 from aero_sysid.identification.sample_buffer import CoverageBuffer
-from aero_sysid.sampling.samples import NoiseMeter, SampleSet
+from aero_sysid.sampling.samples import CONTROL_INPUTS, NoiseMeter, SampleSet
 
 Progress = Callable[[int, float, float], None]
 LOSSES = ('mse', 'huber')
@@ -83,6 +84,17 @@ SLOPE_SIZE = 0.05
 # Measured: 5000 rows of 5 inputs, 32x32 x3 members, cost 0.25 s, against the trainer's
 # default 0.5 s budget per update; the median over 2048 rows moves by a few %.
 ONLINE_ROUGHNESS_ROWS = 2048
+# The trim-dip guard (see trim_dip): an output the network kept goes to OLS when one of its
+# judged slopes of a state input (not a control) is shallower in the input's central half than
+# in the manoeuvres on both sides by more than this share, where that central half spans fewer
+# than NARROW_SPREAD noise stds. Measured, the judged dips of the outputs the validation guard
+# kept: calm-air JSBSim 737 CL 0.20-0.23 (its CL_alpha 6.9x OLS's error), A4 CL 0.27-0.39 and
+# Cm 0.36-0.66 (Cm_alpha 49x), the other calm fits 0.67-0.93 (already rough); turbulent JSBSim
+# at most 0.04; the package's own shipped flights, quick settings, seeds 0-4, at most 0. At
+# 10 noise stds the posterior mean's slope is within 2 % of the truth across a Gaussian trim.
+DIP_LIMIT = 0.15
+NARROW_SPREAD = 10.0
+TAIL_ROWS = 10          # rows beyond each of Tukey's fences for a dip to be measured
 
 
 @dataclass(frozen=True)
@@ -102,8 +114,12 @@ class TrainingConfig:
     ``guard_ols``: per coefficient, fall back to OLS unless the network validates better by
     ``guard_z`` standard errors of the loss difference; ``mlp_inputs``: the inputs the MLP sees
     (None: all; the others enter through the linear path only, so their derivatives are one
-    slope per flight, see :func:`linear_inputs`); ``refit``: after selection, retrain on
-    all samples (validation blocks and gaps too), each member for its selected epochs.
+    slope per flight, see :func:`linear_inputs`); ``roughness_limit`` / ``dip_limit``: hand
+    a kept coefficient to OLS when a slope it depends on changes across ± one input-noise std
+    by more than this share of its size (:func:`slope_roughness`) or is shallower where the
+    flight sat than in its tails by more than this share (:func:`trim_dip`; inf: never);
+    ``refit``: after selection, retrain on all samples (validation blocks and gaps too), each
+    member for its selected epochs.
     """
 
     hidden: tuple[int, ...] = (32, 32)
@@ -124,6 +140,7 @@ class TrainingConfig:
     guard_ols: bool = True
     guard_z: float = 2.0
     roughness_limit: float = ROUGHNESS_LIMIT
+    dip_limit: float = DIP_LIMIT
     mlp_inputs: Optional[tuple[str, ...]] = None
     refit: bool = True
     seed: int = 0
@@ -158,6 +175,7 @@ class TrainingConfig:
             ('huber_delta', self.huber_delta > 0, '> 0'),
             ('guard_z', self.guard_z >= 0, '>= 0'),
             ('roughness_limit', self.roughness_limit > 0, '> 0 (inf: off)'),
+            ('dip_limit', self.dip_limit > 0, '> 0 (inf: off)'),
         ]
         for name, ok, rule in checks:
             if not ok:
@@ -201,8 +219,10 @@ class TrainingReport:
     ``refitted``: the model was retrained on all samples after selection;
     ``slope_roughness``: per coefficient and input the MLP sees, how much the selected
     network's slope changes across ± one input-noise std, relative to its size
-    (:func:`slope_roughness`); ``rough_outputs``: the fallback outputs handed back for that
-    (a judged slope rougher than ``roughness_limit``), not for validating worse.
+    (:func:`slope_roughness`); ``slope_dip``: the same for how much shallower the slope is
+    where the flight sat than in its tails (:func:`trim_dip`); ``rough_outputs``: the
+    fallback outputs handed back for either (a judged slope rougher than ``roughness_limit``
+    or dipping more than ``dip_limit``), not for validating worse.
     """
 
     train_loss: tuple[float, ...]
@@ -219,6 +239,7 @@ class TrainingReport:
     fallback_outputs: tuple[str, ...] = ()
     refitted: bool = False
     slope_roughness: dict[str, dict[str, float]] = field(default_factory=dict)
+    slope_dip: dict[str, dict[str, float]] = field(default_factory=dict)
     rough_outputs: tuple[str, ...] = ()
 
 
@@ -673,30 +694,79 @@ def slope_roughness(model: AeroModel, inputs: np.ndarray, noise_std: np.ndarray,
     return roughness, size
 
 
+def trim_dip(slopes: np.ndarray, inputs: np.ndarray, noise_std: np.ndarray,
+             linear: Sequence[int]) -> np.ndarray:
+    """How much shallower each slope is where the flight sat than in its manoeuvres.
+
+    ``slopes`` (N, n_out, n_in): ∂f_k/∂x_j at the rows ``inputs`` (N, n_in); ``noise_std``
+    (n_in,) in the inputs' units. Returns (n_out, n_in): for an input whose central half
+    (inter-quartile range) spans fewer than :data:`NARROW_SPREAD` noise stds, 1 − m_c / m_t,
+    with m_c the median slope over the rows in the central half and m_t the median over the
+    rows beyond Tukey's fences (1.5 inter-quartile ranges outside the quartiles; the
+    manoeuvres), on the side where it is smaller in magnitude. It is 0 for wider inputs,
+    inputs in ``linear`` or without measured noise, with fewer than :data:`TAIL_ROWS` rows
+    beyond either fence (a slope that grows toward one side only, like drag's with lift, is
+    not a dip), and where the central and the sides' slopes differ in sign (errors in
+    variables shrink a slope; they do not turn it round).
+
+    A flexible fit to a noisy input that sat at trim learns the posterior mean
+    E[f | measured x], whose slope is the true one times 1 + σ² (log p)″ (Tweedie's formula, p
+    the measured density): shallowest where the data are densest, right in the manoeuvres. A
+    real change of slope does not know where the flight trimmed.
+    """
+    s = np.asarray(slopes, dtype=float)
+    x = np.asarray(inputs, dtype=float)
+    dip = np.zeros(s.shape[1:])
+    for j in range(x.shape[1]):
+        q1, q3 = np.percentile(x[:, j], [25, 75])
+        if j in linear or not noise_std[j] > 0 or q3 - q1 >= NARROW_SPREAD * noise_std[j]:
+            continue
+        low, high = x[:, j] < q1 - 1.5 * (q3 - q1), x[:, j] > q3 + 1.5 * (q3 - q1)
+        if min(np.count_nonzero(low), np.count_nonzero(high)) < TAIL_ROWS:
+            continue
+        t_lo, t_hi = (np.median(s[rows, :, j], axis=0) for rows in (low, high))
+        m_t = np.where(np.abs(t_lo) < np.abs(t_hi), t_lo, t_hi)
+        m_c = np.median(s[(x[:, j] >= q1) & (x[:, j] <= q3), :, j], axis=0)
+        same = (np.sign(m_c) == np.sign(t_lo)) & (np.sign(m_c) == np.sign(t_hi)) & (m_t != 0)
+        dip[:, j] = np.where(same, 1.0 - m_c / np.where(same, m_t, 1.0), 0.0)
+    return dip
+
+
 def _roughness_guard(net: EnsembleMLP, prob: _Problem, noise_std: np.ndarray,
                      samples: SampleSet, scalers: tuple[Standardiser, Standardiser],
                      config: TrainingConfig, lose: Sequence[int], *,
-                     rows: Optional[int]) -> tuple[dict[str, dict[str, float]], list[int]]:
-    """The slopes' roughness on the training rows, and the kept outputs too rough to keep.
+                     rows: Optional[int]) -> tuple[dict[str, dict[str, dict[str, float]]],
+                                                   list[int]]:
+    """The slopes' roughness and trim dip, and the kept outputs whose slopes are unresolved.
 
-    An output the OLS guard kept is too rough when a slope of size at least
-    :data:`SLOPE_SIZE` has roughness above ``config.roughness_limit`` (:func:`slope_roughness`;
-    ``noise_std`` in the inputs' units). Off with the OLS guard and without a linear path.
-    ``rows``: measure on at most this many evenly spaced training rows (None: all).
+    An output the OLS guard kept is unresolved when a slope of size at least
+    :data:`SLOPE_SIZE` has roughness above ``config.roughness_limit`` (:func:`slope_roughness`)
+    or a dip above ``config.dip_limit`` (:func:`trim_dip`), of a state input only: a
+    control's excursions are steps flown at other speeds, not brief pulls at the trim
+    condition (the RPV's throttle slope depends on speed through the propwash, dip up to 0.71
+    on its stall flights); ``noise_std`` in the inputs' units.
+    Returns ``{'roughness' | 'dip': {coefficient: {input: value}}}`` (the inputs the MLP sees)
+    and those outputs. Off with the OLS guard and without a linear path. ``rows``: measure on
+    at most this many evenly spaced training rows (None: all).
     """
     train = prob.train.numpy()
     if rows is not None and len(train) > rows:
         train = train[::-(-len(train) // rows)]
     model = _build(net, samples, *scalers, config, 0, {})
-    rough, size = slope_roughness(model, samples.inputs[train], noise_std, prob.linear_inputs)
-    measured = {c: {n: float(rough[k, j]) for j, n in enumerate(samples.input_names)
-                    if j not in prob.linear_inputs}
-                for k, c in enumerate(samples.coefficient_names)}
+    x = samples.inputs[train]
+    rough, size = slope_roughness(model, x, noise_std, prob.linear_inputs)
+    controls = [j for j, n in enumerate(samples.input_names) if n in CONTROL_INPUTS]
+    dip = trim_dip(model.evaluate(x)[1], x, noise_std, [*prob.linear_inputs, *controls])
+    measured = {name: {c: {n: float(v[k, j]) for j, n in enumerate(samples.input_names)
+                           if j not in prob.linear_inputs}
+                       for k, c in enumerate(samples.coefficient_names)}
+                for name, v in (('roughness', rough), ('dip', dip))}
     if not (config.guard_ols and net.linear_path):
         return measured, []
-    judged = np.where(size >= SLOPE_SIZE, rough, 0.0)
-    return measured, [k for k in range(net.n_outputs)
-                      if k not in lose and judged[k].max(initial=0.0) > config.roughness_limit]
+    judged = size >= SLOPE_SIZE
+    unresolved = ((np.where(judged, rough, 0.0) > config.roughness_limit)
+                  | (np.where(judged, dip, 0.0) > config.dip_limit)).any(axis=1)
+    return measured, [k for k in range(net.n_outputs) if k not in lose and unresolved[k]]
 
 
 def _fall_back(net: EnsembleMLP, outputs: Sequence[int], slope: torch.Tensor,
@@ -774,7 +844,7 @@ class _Fit:
     fallback: tuple[str, ...]
     val_loss: float              # members' mean prediction, after the guard (NaN: no val)
     refitted: bool
-    roughness: dict[str, dict[str, float]]
+    slopes: dict[str, dict[str, dict[str, float]]]    # _roughness_guard's measures
     rough: tuple[str, ...]
 
 
@@ -801,7 +871,7 @@ def _fit(samples: SampleSet, prob: _Problem, in_scaler: Standardiser,
     initial = {k: v.detach().clone() for k, v in net.state_dict().items()}
     run = _train(net, prob, config, deadline=deadline, progress=progress, generator=generator)
     val_rmse, ols_rmse, lose = _guard(net, prob, out_scaler, samples.coefficient_names, config)
-    roughness, rough = _roughness_guard(net, prob, np.sqrt(noise), samples,
+    slopes, rough = _roughness_guard(net, prob, np.sqrt(noise), samples,
                                         (in_scaler, out_scaler), config, lose,
                                         rows=None if deadline is None else ONLINE_ROUGHNESS_ROWS)
     val_rmse.update({samples.coefficient_names[k]: ols_rmse[samples.coefficient_names[k]]
@@ -823,7 +893,7 @@ def _fit(samples: SampleSet, prob: _Problem, in_scaler: Standardiser,
         if config.guard_ols and net.linear_path and _refit_drifted(selected, net, prob):
             net, refit = selected, False
     names = tuple(samples.coefficient_names[j] for j in lose)
-    return _Fit(net, run, val_rmse, ols_rmse, names, val_loss, refit, roughness,
+    return _Fit(net, run, val_rmse, ols_rmse, names, val_loss, refit, slopes,
                 tuple(samples.coefficient_names[k] for k in rough))
 
 
@@ -883,7 +953,8 @@ def _report(fit: _Fit, prob: _Problem, n_samples: int, start: float) -> Training
     return TrainingReport(tuple(run.train_loss), tuple(run.val_loss), run.best_epoch,
                           len(run.train_loss), run.stopped_early, time.perf_counter() - start,
                           n_samples, len(prob.train), len(prob.val), fit.val_rmse,
-                          fit.ols_rmse, fit.fallback, fit.refitted, fit.roughness, fit.rough)
+                          fit.ols_rmse, fit.fallback, fit.refitted,
+                          fit.slopes['roughness'], fit.slopes['dip'], fit.rough)
 
 
 def _metadata(config: TrainingConfig, report: TrainingReport) -> dict[str, Any]:
@@ -895,6 +966,7 @@ def _metadata(config: TrainingConfig, report: TrainingReport) -> dict[str, Any]:
             'ols_validation_rmse': report.ols_validation_rmse,
             'fallback_outputs': list(report.fallback_outputs),
             'slope_roughness': report.slope_roughness,
+            'slope_dip': report.slope_dip,
             'rough_outputs': list(report.rough_outputs)}
 
 

@@ -59,6 +59,10 @@ TRAINING_SPECS = (
                   'hand a coefficient to least squares when one of its slopes changes by more '
                   'than this share of its size across one input-noise std (inf: never)',
                   minimum=0.0),
+    ParameterSpec('training.dip_limit', _DEFAULT_TRAINING.dip_limit,
+                  'hand a coefficient to least squares when one of its slopes is shallower by '
+                  'more than this share where the flight sat (an input whose central half spans '
+                  'a few noise stds) than in its tails (inf: never)', minimum=0.0),
 )
 
 

@@ -1,4 +1,9 @@
-"""The roughness guard: slopes that vary on the scale of the input noise go to least squares."""
+"""The roughness guard: slopes the flight cannot resolve go to least squares.
+
+Two signatures of errors in the input variables: a slope that varies on the scale of the input
+noise (roughness), and one that is shallower where the flight sat at trim than in its
+manoeuvres (the trim dip).
+"""
 
 from dataclasses import replace
 import math
@@ -12,11 +17,15 @@ from aero_sysid.identification.envelope import Envelope
 from aero_sysid.identification.model import AeroModel, ModelConfig, Standardiser
 from aero_sysid.identification.network import EnsembleMLP
 from aero_sysid.identification.training import (
+    DIP_LIMIT,
     fit_model,
     IncrementalTrainer,
+    ROUGHNESS_LIMIT,
     slope_roughness,
     SLOPE_SIZE,
+    TAIL_ROWS,
     TrainingConfig,
+    trim_dip,
 )
 from aero_sysid.sampling.samples import SampleSet
 
@@ -41,6 +50,17 @@ def calm_flight(seed: int = 0) -> SampleSet:
     """A calm-air flight test: at trim (α spread half the vane noise) but for five short pulls."""
     rng = np.random.default_rng(seed + 100)
     alpha = TRIM + 0.0005 * rng.standard_normal(3000)
+    for c in range(5):
+        start = 300 + 550 * c
+        alpha[start:start + 60] += 0.04 * np.sin(np.linspace(0.0, np.pi, 60)) * (-1) ** c
+    return _flight(alpha, 0.2 + LIFT_SLOPE * alpha, seed)
+
+
+def wandering_trim_flight(seed: int = 0) -> SampleSet:
+    """Calm air, but the trim α wanders slowly (2 s moving average, std twice the vane noise)."""
+    rng = np.random.default_rng(seed + 100)
+    wander = np.convolve(rng.standard_normal(3099), np.ones(100), mode='valid')
+    alpha = TRIM + 2.0 * VANE_NOISE * wander / np.std(wander)
     for c in range(5):
         start = 300 + 550 * c
         alpha[start:start + 60] += 0.04 * np.sin(np.linspace(0.0, np.pi, 60)) * (-1) ** c
@@ -91,7 +111,8 @@ def test_slope_roughness_is_the_analytic_change_of_one_tanh_units_slope():
 def test_a_lift_slope_flattened_at_trim_goes_to_least_squares():
     samples = calm_flight()
     ols = OlsModel.fit(samples)
-    unguarded, report = fit_model(samples, replace(CONFIG, roughness_limit=math.inf))
+    unguarded, report = fit_model(samples, replace(CONFIG, roughness_limit=math.inf,
+                                                   dip_limit=math.inf))
     at_trim = np.abs(samples.input('alpha') - TRIM) < 2 * VANE_NOISE
     slope = unguarded.evaluate(samples.inputs)[1][at_trim, 0, 0]
     # Without the guard the network validates better and is kept, but it has learnt the best
@@ -108,6 +129,58 @@ def test_a_lift_slope_flattened_at_trim_goes_to_least_squares():
     jac = guarded.evaluate(samples.inputs)[1][:, 0, 0]
     np.testing.assert_allclose(jac, ols.theta[0, 1], rtol=1e-9)
     assert ols.theta[0, 1] == pytest.approx(LIFT_SLOPE, rel=0.03)
+
+
+def test_trim_dip_compares_the_central_half_with_the_shallower_manoeuvre_side():
+    # 900 rows in [-1, 1] (the trim cluster), 50 below -5 and 50 above 5 (the manoeuvres):
+    # the quartiles lie inside the cluster (about ±0.56) and Tukey's fences (about ±2.2) between
+    # it and the manoeuvres, so every median is of a constant and exact.
+    x = np.concatenate([np.linspace(-1.0, 1.0, 900), np.full(50, -6.0), np.full(50, 6.0)])
+    centre, low, high = np.abs(x) <= 1.0, x < -5.0, x > 5.0
+
+    def slopes(c: float, lo: float, hi: float) -> np.ndarray:     # (N, 1 output, 1 input)
+        return np.select([centre, low, high], [c, lo, hi])[:, None, None]
+    noise = np.array([0.2])                 # inter-quartile range 1.11 < NARROW_SPREAD x 0.2
+    rows = x[:, None]
+    assert trim_dip(slopes(2.0, 4.0, 5.0), rows, noise, ())[0, 0] == pytest.approx(0.5)
+    assert trim_dip(slopes(-2.0, -5.0, -4.0), rows, noise, ())[0, 0] == pytest.approx(0.5)
+    # A centre steeper than the manoeuvres (a lift curve bending over in them) is no dip.
+    assert trim_dip(slopes(6.0, 4.0, 5.0), rows, noise, ())[0, 0] == pytest.approx(-0.5)
+    # Signs that differ are not errors in variables (they shrink a slope, never turn it round).
+    assert trim_dip(slopes(2.0, -4.0, 5.0), rows, noise, ())[0, 0] == 0.0
+    assert trim_dip(slopes(-2.0, 4.0, 5.0), rows, noise, ())[0, 0] == 0.0
+    # Both manoeuvre sides are needed (TAIL_ROWS rows each): a slope steeper on one side only
+    # is a slope that changes along the input, not a dip at trim.
+    few = ~high | (np.cumsum(high) <= TAIL_ROWS - 1)
+    assert trim_dip(slopes(2.0, 4.0, 5.0)[few], rows[few], noise, ())[0, 0] == 0.0
+    enough = ~high | (np.cumsum(high) <= TAIL_ROWS)
+    assert trim_dip(slopes(2.0, 4.0, 5.0)[enough], rows[enough], noise, ())[0, 0] == \
+        pytest.approx(0.5)
+    # Not judged: a central half wider than NARROW_SPREAD noise stds, no noise, a linear input.
+    assert trim_dip(slopes(2.0, 4.0, 5.0), rows, np.array([0.1]), ())[0, 0] == 0.0
+    assert trim_dip(slopes(2.0, 4.0, 5.0), rows, np.array([0.0]), ())[0, 0] == 0.0
+    assert trim_dip(slopes(2.0, 4.0, 5.0), rows, noise, (0,))[0, 0] == 0.0
+
+
+def test_a_lift_slope_shallow_across_a_trim_wider_than_the_noise_goes_to_least_squares():
+    samples = wandering_trim_flight()
+    unguarded, report = fit_model(samples, replace(CONFIG, dip_limit=math.inf))
+    alpha = samples.input('alpha')
+    core = (alpha > np.percentile(alpha, 25)) & (alpha < np.percentile(alpha, 75))
+    slope = unguarded.evaluate(samples.inputs)[1][core, 0, 0]
+    # The trim spreads over twice the vane noise, so the posterior mean's slope there is
+    # 2² / (2² + 1) = 0.8 of the truth (Tweedie): smooth on the scale of the noise, so the
+    # roughness passes it (measured 0.055-0.096 over seeds 0-2), but 20-24 % shallow where
+    # the flight sat (dip 0.18-0.22) and right in the pulls.
+    assert report.fallback_outputs == ()
+    assert report.slope_roughness['CL']['alpha'] < ROUGHNESS_LIMIT
+    assert report.slope_dip['CL']['alpha'] > DIP_LIMIT
+    assert np.median(slope) < 0.85 * LIFT_SLOPE
+    guarded, report = fit_model(samples, CONFIG)
+    assert report.fallback_outputs == report.rough_outputs == ('CL',)
+    # OLS: its errors-in-variables bias is the noise over the whole flight's spread (1.3 %).
+    jac = guarded.evaluate(samples.inputs)[1][:, 0, 0]
+    assert np.median(jac) == pytest.approx(LIFT_SLOPE, rel=0.03)
 
 
 def test_a_lift_break_wider_than_the_noise_keeps_the_network():
