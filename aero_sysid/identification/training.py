@@ -764,9 +764,9 @@ def _roughness_guard(net: EnsembleMLP, prob: _Problem, noise_std: np.ndarray,
     if not (config.guard_ols and net.linear_path):
         return measured, []
     judged = size >= SLOPE_SIZE
-    unresolved = ((np.where(judged, rough, 0.0) > config.roughness_limit)
-                  | (np.where(judged, dip, 0.0) > config.dip_limit)).any(axis=1)
-    return measured, [k for k in range(net.n_outputs) if k not in lose and unresolved[k]]
+    over = ((np.where(judged, rough, 0.0) > config.roughness_limit)
+            | (np.where(judged, dip, 0.0) > config.dip_limit))
+    return measured, [k for k in range(net.n_outputs) if k not in lose and bool(over[k].any())]
 
 
 def _fall_back(net: EnsembleMLP, outputs: Sequence[int], slope: torch.Tensor,
