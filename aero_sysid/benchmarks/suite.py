@@ -239,8 +239,9 @@ def _training(w: Workload, opts: Options) -> _Measured:
     x, noise = chosen.inputs, np.sqrt(chosen.noise_variance())
 
     def guards() -> None:
-        slope_roughness(w.model, x, noise, ())
-        trim_dip(w.model.evaluate(x)[1], x, noise, ())
+        slopes = w.model.evaluate(x)[1]
+        slope_roughness(w.model, x, noise, (), slopes=slopes)
+        trim_dip(slopes, x, noise, ())
     rough_s = time_call(guards, blocks=3, block_s=0.05).median_s
     out.values = {'train_seconds_to_target': res.seconds_to_target,
                   'ols_fit_seconds': res.ols_fit_s,

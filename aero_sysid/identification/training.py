@@ -661,7 +661,8 @@ def _guard(net: EnsembleMLP, prob: _Problem, out_scaler: Standardiser,
 
 
 def slope_roughness(model: AeroModel, inputs: np.ndarray, noise_std: np.ndarray,
-                    linear: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+                    linear: Sequence[int], *, slopes: Optional[np.ndarray] = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
     """How much each slope changes across ± one input-noise std, and how large it is.
 
     For ``model``'s members' mean and σ_j = ``noise_std[j]`` (the inputs' units), returns
@@ -673,12 +674,14 @@ def slope_roughness(model: AeroModel, inputs: np.ndarray, noise_std: np.ndarray,
     zero at every row, have roughness 0. A slope that varies on the scale of its input's noise
     is one the data cannot resolve: the noise blurs every feature narrower than σ, and what a
     flexible fit puts there is the shape of the posterior mean of a noisy input (flat where the
-    flight sat at trim, steep in its tails), not the aerodynamics.
+    flight sat at trim, steep in its tails), not the aerodynamics. ``slopes``: the model's
+    Jacobians (N, n_out, n_in) at ``inputs`` where the caller has them (None: evaluated here).
     """
     x = np.asarray(inputs, dtype=float)
     n_in, n_out = x.shape[1], len(model.output_names)
     roughness, size = np.zeros((n_out, n_in)), np.zeros((n_out, n_in))
-    slopes = model.evaluate(x)[1]                                     # (N, n_out, n_in)
+    if slopes is None:
+        slopes = model.evaluate(x)[1]                                 # (N, n_out, n_in)
     scale = (model.config.input_scaler.scale[None, :]
              / model.config.output_scaler.scale[:, None])             # (n_out, n_in)
     for j in range(n_in):
@@ -732,11 +735,11 @@ def trim_dip(slopes: np.ndarray, inputs: np.ndarray, noise_std: np.ndarray,
     return dip
 
 
-def _roughness_guard(net: EnsembleMLP, prob: _Problem, noise_std: np.ndarray,
-                     samples: SampleSet, scalers: tuple[Standardiser, Standardiser],
-                     config: TrainingConfig, lose: Sequence[int], *,
-                     rows: Optional[int]) -> tuple[dict[str, dict[str, dict[str, float]]],
-                                                   list[int]]:
+def _slope_guard(net: EnsembleMLP, prob: _Problem, noise_std: np.ndarray,
+                 samples: SampleSet, scalers: tuple[Standardiser, Standardiser],
+                 config: TrainingConfig, lose: Sequence[int], *,
+                 rows: Optional[int]) -> tuple[dict[str, dict[str, dict[str, float]]],
+                                               list[int]]:
     """The slopes' roughness and trim dip, and the kept outputs whose slopes are unresolved.
 
     An output the OLS guard kept is unresolved when a slope of size at least
@@ -754,9 +757,10 @@ def _roughness_guard(net: EnsembleMLP, prob: _Problem, noise_std: np.ndarray,
         train = train[::-(-len(train) // rows)]
     model = _build(net, samples, *scalers, config, 0, {})
     x = samples.inputs[train]
-    rough, size = slope_roughness(model, x, noise_std, prob.linear_inputs)
+    slopes = model.evaluate(x)[1]
+    rough, size = slope_roughness(model, x, noise_std, prob.linear_inputs, slopes=slopes)
     controls = [j for j, n in enumerate(samples.input_names) if n in CONTROL_INPUTS]
-    dip = trim_dip(model.evaluate(x)[1], x, noise_std, [*prob.linear_inputs, *controls])
+    dip = trim_dip(slopes, x, noise_std, [*prob.linear_inputs, *controls])
     measured = {name: {c: {n: float(v[k, j]) for j, n in enumerate(samples.input_names)
                            if j not in prob.linear_inputs}
                        for k, c in enumerate(samples.coefficient_names)}
@@ -844,7 +848,7 @@ class _Fit:
     fallback: tuple[str, ...]
     val_loss: float              # members' mean prediction, after the guard (NaN: no val)
     refitted: bool
-    slopes: dict[str, dict[str, dict[str, float]]]    # _roughness_guard's measures
+    slopes: dict[str, dict[str, dict[str, float]]]    # _slope_guard's measures
     rough: tuple[str, ...]
 
 
@@ -871,9 +875,9 @@ def _fit(samples: SampleSet, prob: _Problem, in_scaler: Standardiser,
     initial = {k: v.detach().clone() for k, v in net.state_dict().items()}
     run = _train(net, prob, config, deadline=deadline, progress=progress, generator=generator)
     val_rmse, ols_rmse, lose = _guard(net, prob, out_scaler, samples.coefficient_names, config)
-    slopes, rough = _roughness_guard(net, prob, np.sqrt(noise), samples,
-                                        (in_scaler, out_scaler), config, lose,
-                                        rows=None if deadline is None else ONLINE_ROUGHNESS_ROWS)
+    slopes, rough = _slope_guard(net, prob, np.sqrt(noise), samples, (in_scaler, out_scaler),
+                                 config, lose,
+                                 rows=None if deadline is None else ONLINE_ROUGHNESS_ROWS)
     val_rmse.update({samples.coefficient_names[k]: ols_rmse[samples.coefficient_names[k]]
                      for k in rough if samples.coefficient_names[k] in ols_rmse})
     lose = sorted(set(lose) | set(rough))
