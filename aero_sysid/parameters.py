@@ -28,7 +28,7 @@ from aero_sysid.atomic_file import read_regular_file
 from aero_sysid.errors import ConfigError
 from aero_sysid.sampling.differentiation import MODES
 from aero_sysid.sampling.sampler import SamplerConfig
-from aero_sysid.sampling.samples import ALL_COEFFICIENTS, AXES, CONTROL_INPUTS, KINEMATIC_INPUTS
+from aero_sysid.sampling.samples import ALL_COEFFICIENTS, AXES, MODEL_INPUTS
 from aero_sysid.sampling.vehicle import SensorGeometry, Vehicle
 
 # A vehicle file is a few kB; 1 MiB leaves a hundred times that for comments and node sections.
@@ -194,7 +194,7 @@ def sampler_specs(defaults: SamplerConfig = SamplerConfig()) -> tuple[ParameterS
                       choices=('',) + tuple(AXES), read_only=True),
         ParameterSpec('sampler.inputs', list(d.inputs),
                       'model input names, in order (controls by their JointState name)',
-                      choices=KINEMATIC_INPUTS + CONTROL_INPUTS, read_only=True),
+                      choices=MODEL_INPUTS, read_only=True),
         ParameterSpec('sampler.coefficients', list(d.coefficients),
                       'coefficient (model output) names, in order', choices=ALL_COEFFICIENTS,
                       read_only=True),

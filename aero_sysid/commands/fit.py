@@ -27,7 +27,7 @@ from aero_sysid.identification.training_parameters import training_config_from, 
 from aero_sysid.identification.uncertainty import slope_disagreements, with_uncertainty
 from aero_sysid.messages.topics import add_topic_arguments, topic_names
 from aero_sysid.parameters import node_values
-from aero_sysid.sampling.samples import AXES, CONTROL_INPUTS, KINEMATIC_INPUTS, SampleSet
+from aero_sysid.sampling.samples import AXES, MODEL_INPUTS, SampleSet
 
 # Option → TrainingConfig field.
 _OVERRIDES = {'hidden': 'hidden', 'ensemble': 'ensemble', 'epochs': 'max_epochs',
@@ -61,9 +61,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _input_name(name: str) -> str:
     """An input name the sampler knows (argparse type of ``--mlp-inputs``)."""
-    if name not in KINEMATIC_INPUTS + CONTROL_INPUTS:
+    if name not in MODEL_INPUTS:
         raise argparse.ArgumentTypeError(
-            f'unknown input {name!r}; one of {", ".join(KINEMATIC_INPUTS + CONTROL_INPUTS)}')
+            f'unknown input {name!r}; one of {", ".join(MODEL_INPUTS)}')
     return name
 
 

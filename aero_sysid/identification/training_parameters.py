@@ -9,10 +9,10 @@ from typing import Any, Mapping
 from aero_sysid.identification.network import ACTIVATIONS
 from aero_sysid.identification.training import LOSSES, TrainingConfig
 from aero_sysid.parameters import ParameterSpec
-from aero_sysid.sampling.samples import CONTROL_INPUTS, KINEMATIC_INPUTS
+from aero_sysid.sampling.samples import MODEL_INPUTS
 
 _DEFAULT_TRAINING = TrainingConfig()
-_INPUT_NAMES = KINEMATIC_INPUTS + CONTROL_INPUTS
+_INPUT_NAMES = MODEL_INPUTS
 # Architecture and seed are fixed for a trainer's life (a checkpoint must match them); the
 # optimisation settings may change between two updates.
 TRAINING_SPECS = (

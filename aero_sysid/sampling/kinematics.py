@@ -76,13 +76,16 @@ def dynamic_pressure(density: 'float | np.ndarray', airspeed: np.ndarray) -> np.
 def model_inputs(names: Sequence[str], vehicle: Vehicle, *, airspeed: np.ndarray,
                  alpha: np.ndarray, beta: np.ndarray, rates: np.ndarray,
                  alpha_dot: Optional[np.ndarray] = None,
+                 gust_rates: Optional[np.ndarray] = None,
                  controls: Optional[Mapping[str, np.ndarray]] = None) -> np.ndarray:
     """Model inputs (N, len(names)) in ``names`` order.
 
     ``airspeed`` (N,) m/s (> 0); ``alpha``, ``beta`` (N,) rad; ``rates`` (N, 3) body rates p, q,
-    r (rad/s, FRD); ``alpha_dot`` (N,) rad/s, needed only for 'alpha_dot_hat'; ``controls``: name
-    → (N,) positions for every other name. Rates are non-dimensionalised with the half chord
-    (q, α̇) or half span (p, r) over V.
+    r (rad/s, FRD); ``alpha_dot`` (N,) rad/s, needed only for 'alpha_dot_hat'; ``gust_rates``
+    (N, 2) the air mass's own pitch and yaw rates q_g, r_g (rad/s,
+    :mod:`~aero_sysid.sampling.gusts`), needed only for 'q_gust_hat' and 'r_gust_hat';
+    ``controls``: name → (N,) positions for every other name. Rates are non-dimensionalised
+    with the half chord (q, q_g, α̇) or half span (p, r, r_g) over V.
     """
     airspeed = np.asarray(airspeed, dtype=float)
     rates = np.asarray(rates, dtype=float)
@@ -104,6 +107,10 @@ def model_inputs(names: Sequence[str], vehicle: Vehicle, *, airspeed: np.ndarray
             out[..., i] = rates[..., 2] * half_span
         elif name == 'alpha_dot_hat':
             out[..., i] = _required(alpha_dot, 'alpha_dot') * half_chord
+        elif name == 'q_gust_hat':
+            out[..., i] = _required(gust_rates, 'gust_rates')[..., 0] * half_chord
+        elif name == 'r_gust_hat':
+            out[..., i] = _required(gust_rates, 'gust_rates')[..., 1] * half_span
         elif controls is not None and name in controls:
             out[..., i] = controls[name]
         else:

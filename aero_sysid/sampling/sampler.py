@@ -44,6 +44,7 @@ from aero_sysid.sampling.differentiation import (
     smoothing_gain,
     StreamingDifferentiator,
 )
+from aero_sysid.sampling.gusts import GustRateFilter
 from aero_sysid.sampling.rates import stream_periods
 from aero_sysid.sampling.samples import (
     ALL_COEFFICIENTS,
@@ -54,7 +55,8 @@ from aero_sysid.sampling.samples import (
     FLAG_AIR_VELOCITY,
     FLAG_MASS,
     FLAG_THRUST,
-    KINEMATIC_INPUTS,
+    GUST_INPUTS,
+    MODEL_INPUTS,
     Sample,
     SampleSet,
 )
@@ -151,7 +153,10 @@ class SamplerConfig:
             if isinstance(value, str) or not all(isinstance(v, str) for v in value):
                 raise ConfigError(f'sampler.{name} must be a list of names, got {value!r}')
             object.__setattr__(self, name, tuple(value))
-        _check_names('inputs', self.inputs, KINEMATIC_INPUTS + CONTROL_INPUTS)
+        _check_names('inputs', self.inputs, MODEL_INPUTS)
+        if self.gust_inputs and self.use_air_velocity is False:
+            raise ConfigError(f'sampler.inputs {", ".join(self.gust_inputs)} need the wind, '
+                              'which needs air_velocity (sampler.use_air_velocity is false)')
         _check_names('coefficients', self.coefficients, ALL_COEFFICIENTS)
         if self.differentiator not in MODES:
             raise ConfigError(f'sampler.differentiator must be one of {", ".join(MODES)}, '
@@ -192,12 +197,17 @@ class SamplerConfig:
     @property
     def control_names(self) -> tuple[str, ...]:
         """The inputs read from the controls JointState, in input order."""
-        return tuple(n for n in self.inputs if n not in KINEMATIC_INPUTS)
+        return tuple(n for n in self.inputs if n in CONTROL_INPUTS)
+
+    @property
+    def gust_inputs(self) -> tuple[str, ...]:
+        """The rotational-gust inputs asked for (:mod:`~aero_sysid.sampling.gusts`)."""
+        return tuple(n for n in self.inputs if n in GUST_INPUTS)
 
     @property
     def differentiates(self) -> bool:
-        """Whether samples need ṗ, q̇, ṙ or α̇ (and so carry the differentiator's delay)."""
-        return self.with_coefficients or 'alpha_dot_hat' in self.inputs
+        """Whether samples need ṗ, q̇, ṙ, α̇ or the wind's rates (the differentiator's delay)."""
+        return self.with_coefficients or 'alpha_dot_hat' in self.inputs or bool(self.gust_inputs)
 
     @property
     def needs_rates(self) -> bool:
@@ -272,6 +282,8 @@ class _AirData:
     beta: float          # rad
     dynamic_pressure: float  # Pa
     flags: int           # FLAG_AIR_VELOCITY, FLAG_AIR_DATA of the sample
+    wind_v: float        # the wind, body FRD (m/s): velocity over ground minus air velocity;
+    wind_w: float        # NaN without a measured air velocity
 
 
 class CoefficientSampler:
@@ -328,6 +340,8 @@ class CoefficientSampler:
             self._differentiator = StreamingDifferentiator(
                 config.window, config.order, config.differentiator,
                 int(round(config.max_gap * NS_PER_S)), self._drop)
+        self._gust = (GustRateFilter(vehicle.span, config.max_gap) if config.gust_inputs
+                      else None)
 
     @property
     def delay_samples(self) -> int:
@@ -457,6 +471,8 @@ class CoefficientSampler:
     def _clear(self) -> None:
         for history in self._held.values():
             history.clear()
+        if self._gust is not None:
+            self._gust.reset()
         self._newest = None
         self._jumps.release()
         self._count_strays()
@@ -548,6 +564,8 @@ class CoefficientSampler:
                 ready.append(((state, air), None))
             else:
                 signals = np.append(state.values['imu'][:3], air.alpha)  # p, q, r, α
+                if self._gust is not None:                                  # v_g, w_g
+                    signals = np.append(signals, (air.wind_v, air.wind_w))
                 ready += self._differentiator.push(state.stamp_ns, signals, (state, air))
         return self._samples(ready)
 
@@ -564,6 +582,8 @@ class CoefficientSampler:
             velocity[measured] = kinematics.air_velocity_at_cg(
                 velocity[measured], rates[measured], np.array(self.geometry.air_data_frd),
                 self.geometry.upwash)
+        wind = np.full((len(states), 2), np.nan)
+        wind[measured] = odom[measured, 2:4] - velocity[measured, 1:3]
         airspeed, alpha, beta = kinematics.air_data(velocity)
         density = np.broadcast_to(self.vehicle.density(odom[:, 0]), airspeed.shape)
         flags = np.where(measured, FLAG_AIR_VELOCITY, 0)
@@ -577,7 +597,8 @@ class CoefficientSampler:
             flags = flags | np.where(have, FLAG_AIR_DATA, 0)
         qbar = kinematics.dynamic_pressure(density, airspeed)
         return [_AirData(*a) for a in zip(airspeed.tolist(), alpha.tolist(), beta.tolist(),
-                                          qbar.tolist(), flags.tolist())]
+                                          qbar.tolist(), flags.tolist(), wind[:, 0].tolist(),
+                                          wind[:, 1].tolist())]
 
     def _held_at(self, kind: str, stamps_ns: np.ndarray) -> np.ndarray:
         """The held stream's latest value at or before each stamp (NaN before its first)."""
@@ -630,10 +651,12 @@ class CoefficientSampler:
             mass = np.where(np.isfinite(mass), mass, self.vehicle.mass)
         self._prune_held(int(stamps[-1]))
         controls = np.array([s.values['controls'] for s in states]) if self._controls else None
+        gust = (None if self._gust is None or derivatives is None
+                else self._gust.filter(stamps, airspeed, derivatives[:, 4:6]))
         inputs = kinematics.model_inputs(
             self.input_names, self.vehicle, airspeed=airspeed, alpha=alpha,
             beta=np.array([a.beta for a in air]), rates=rates,
-            alpha_dot=None if derivatives is None else derivatives[:, 3],
+            alpha_dot=None if derivatives is None else derivatives[:, 3], gust_rates=gust,
             controls={n: controls[:, i] for i, n in enumerate(self._controls)}
             if controls is not None else None)
         coefficients = None
@@ -711,7 +734,8 @@ def sample_bag(path: 'str | Path', vehicle: Vehicle, config: SamplerConfig = Sam
 
     Raises:
         ConfigError: ``topics`` names an unknown kind.
-        BagError: the bag cannot be read, lacks a required topic, or yields no sample.
+        BagError: the bag cannot be read, lacks a required topic (air_velocity too for the
+            rotational-gust inputs), or yields no sample.
     """
     wanted = dict(DEFAULT_TOPICS)
     for kind, topic in (topics or {}).items():
@@ -721,8 +745,11 @@ def sample_bag(path: 'str | Path', vehicle: Vehicle, config: SamplerConfig = Sam
         wanted[kind] = topic
     present = bag_topics(path)
     if config.use_air_velocity is None:
-        config = replace(config, use_air_velocity=find_topic(
-            path, names.resolve(wanted['air_velocity']), present) is not None)
+        air = find_topic(path, names.resolve(wanted['air_velocity']), present) is not None
+        if config.gust_inputs and not air:
+            raise BagError(f'{path}: no {names.resolve(wanted["air_velocity"])} topic, and the '
+                           f'inputs {", ".join(config.gust_inputs)} need the wind it measures')
+        config = replace(config, use_air_velocity=air)
     if config.use_thrust is None:
         config = replace(config, use_thrust=find_topic(
             path, names.resolve(wanted['thrust']), present) is not None)

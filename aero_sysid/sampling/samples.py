@@ -16,6 +16,10 @@ DEFAULT_COEFFICIENTS = ('CL', 'CD', 'Cm')
 ALL_COEFFICIENTS = ('CL', 'CD', 'Cm', 'CY', 'Cl', 'Cn')
 KINEMATIC_INPUTS = ('alpha', 'beta', 'q_hat', 'p_hat', 'r_hat', 'alpha_dot_hat', 'airspeed')
 CONTROL_INPUTS = ('elevator', 'aileron', 'rudder', 'throttle')
+# The rotational gusts of the measured wind (aero_sysid/sampling/gusts.py): inputs the sampler
+# computes from air data and odometry, opt-in, beside the rates they correct.
+GUST_INPUTS = ('q_gust_hat', 'r_gust_hat')
+MODEL_INPUTS = KINEMATIC_INPUTS + GUST_INPUTS + CONTROL_INPUTS   # every input the sampler knows
 # The axis sets a model can be identified on: name → (inputs, coefficients). Longitudinal is the
 # default above; lateral keeps alpha (Cl_r and Cn_p grow with lift); full is all six degrees of
 # freedom over every rate and control (alpha_dot_hat stays an opt-in input, as it is in the

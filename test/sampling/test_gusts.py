@@ -1,0 +1,137 @@
+"""Rotational-gust inputs: the air mass's pitch and yaw rates from the measured wind.
+
+The lags are checked against their closed form, the sampler's inputs against an independent
+integration of the MIL-F-8785C lag equations on an analytic wind, and the topic they need is
+named when it is missing. Their use on JSBSim's turbulence is in test/studies/test_outside_fdm.py.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from aero_sysid.errors import BagError, ConfigError
+from aero_sysid.messages.bagio import BagWriter
+from aero_sysid.messages.frames import frd_to_flu
+from aero_sysid.sampling.gusts import GustRateFilter, PITCH_LAG, YAW_LAG
+from aero_sysid.sampling.sampler import CoefficientSampler, sample_bag, SamplerConfig
+
+from flight_messages import AnalyticFlight, NS, odom, TEST_VEHICLE
+
+SPAN = 10.0
+
+
+def test_the_lags_follow_a_step_in_closed_form():
+    speed = 50.0
+    stamps = np.arange(0, 400) * 10_000_000                    # 100 Hz, 4 s
+    rates = np.zeros((len(stamps), 2))
+    rates[100:] = (2.0, 3.0)                                     # v̇_g, ẇ_g from t = 1 s
+    out = GustRateFilter(SPAN, max_gap=0.1).filter(stamps, np.full(len(stamps), speed), rates)
+    t = (stamps[100:] - stamps[99]) / NS
+    tau_q, tau_r = PITCH_LAG * SPAN / speed, YAW_LAG * SPAN / speed
+    # A step held over each 10 ms step is integrated exactly, so the closed form holds to
+    # rounding (1e-12 of the 0.06 rad/s step).
+    np.testing.assert_allclose(out[100:, 0], -3.0 / speed * (1 - np.exp(-t / tau_q)), atol=1e-12)
+    np.testing.assert_allclose(out[100:, 1], 2.0 / speed * (1 - np.exp(-t / tau_r)), atol=1e-12)
+    assert np.all(out[:100] == 0.0)
+
+
+def test_a_gap_or_a_sample_without_wind_restarts_the_lags():
+    f = GustRateFilter(SPAN, max_gap=0.1)
+    speed = np.full(3, 40.0)
+    f.filter(np.array([0, 10_000_000, 20_000_000]), speed, np.zeros((3, 2)))
+    after_gap = f.filter(np.array([500_000_000]), speed[:1], np.array([[4.0, 8.0]]))
+    np.testing.assert_array_equal(after_gap, [[-8.0 / 40.0, 4.0 / 40.0]])
+    missing = f.filter(np.array([510_000_000, 520_000_000]), speed[:2],
+                       np.array([[np.nan, np.nan], [1.0, 2.0]]))
+    assert np.all(np.isnan(missing[0]))
+    np.testing.assert_array_equal(missing[1], [-2.0 / 40.0, 1.0 / 40.0])
+
+
+@dataclass(frozen=True)
+class GustyFlight(AnalyticFlight):
+    """The analytic flight in a wind whose body v and w components oscillate."""
+
+    def wind(self, t: np.ndarray) -> np.ndarray:
+        """(N, 3) body FRD wind, m/s."""
+        return np.stack([np.full_like(t, 1.5), 0.8 * np.sin(2.0 * t), 0.6 * np.sin(2.6 * t)], -1)
+
+    def wind_dot(self, t: np.ndarray) -> np.ndarray:
+        """(N, 3) m/s²."""
+        return np.stack([np.zeros_like(t), 1.6 * np.cos(2.0 * t), 1.56 * np.cos(2.6 * t)], -1)
+
+    def message(self, kind: str, t_ns: int) -> object:
+        if kind != 'odom':
+            return super().message(kind, t_ns)
+        t = np.array([t_ns / NS])
+        ground = self.air_velocity(t)[0] + self.wind(t)[0]
+        return odom(t_ns, frd_to_flu(ground), self.altitude(t)[0],
+                    orientation=(0.02, -0.05, 0.3, 0.95))
+
+
+def _reference(flight: GustyFlight, t: np.ndarray, dt: float = 1e-4) -> np.ndarray:
+    """(N, 2) q_g, r_g at ``t`` by RK4 on dy/dt = (target − y) / τ(t) from the first time."""
+    def slope(s: float, y: np.ndarray) -> np.ndarray:
+        ts = np.array([s])
+        speed = float(np.linalg.norm(flight.air_velocity(ts)[0]))
+        w_dot = flight.wind_dot(ts)[0]
+        target = np.array([-w_dot[2] / speed, w_dot[1] / speed])
+        return (target - y) / (np.array([PITCH_LAG, YAW_LAG]) * TEST_VEHICLE.span / speed)
+
+    y = np.zeros(2)
+    out = np.empty((len(t), 2))
+    s = t[0] - 3.0                        # 3 s of lead-in: > 10 time constants (~0.2 s)
+    for i, end in enumerate(t):
+        while s < end - 1e-12:
+            h = min(dt, end - s)
+            k1 = slope(s, y)
+            k2 = slope(s + h / 2, y + h / 2 * k1)
+            k3 = slope(s + h / 2, y + h / 2 * k2)
+            k4 = slope(s + h, y + h * k3)
+            y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            s += h
+        out[i] = y
+    return out
+
+
+def test_sampled_gust_inputs_follow_the_wind_lag_equations():
+    flight = GustyFlight()
+    config = SamplerConfig(inputs=('q_gust_hat', 'airspeed', 'r_gust_hat'),
+                           with_coefficients=False, differentiator='centred',
+                           use_air_velocity=True)
+    sampler = CoefficientSampler(TEST_VEHICLE, config)
+    messages = flight.messages({'imu': 0.01, 'odom': 0.01, 'air_velocity': 0.01}, 6.0)
+    samples = [s for kind, _, msg in messages for s in sampler.add(kind, msg)] + sampler.flush()
+    t = np.array([s.stamp for s in samples])
+    x = np.array([s.inputs for s in samples])
+    keep = t > t[0] + 2.0                 # the filter's start-up (state = first target) decays
+    reference = _reference(flight, t[keep])
+    speed = x[keep, 1]
+    expected_q = reference[:, 0] * TEST_VEHICLE.chord / (2 * speed)
+    expected_r = reference[:, 1] * TEST_VEHICLE.span / (2 * speed)
+    # The sampler holds each wind rate over its 10 ms step where the reference integrates
+    # the continuous lag: a lag of half a step, ω·T/2 = 1.3 % of the amplitude at 2.6 rad/s;
+    # the 11-sample cubic's derivative error on these sinusoids is ~1e-7. 3 % of the
+    # amplitude covers the first with margin and is far below a sign or lag error (100 %, 30 %).
+    for got, want in ((x[keep, 0], expected_q), (x[keep, 2], expected_r)):
+        amplitude = np.max(np.abs(want))
+        assert amplitude > 0
+        np.testing.assert_allclose(got, want, atol=0.03 * amplitude)
+    # Etkin's sign: a vertical wind growing along the path is a nose-down air rotation. The
+    # lag's phase (atan(ωτ) = 25° at 2.6 rad/s) leaves a correlation of about cos 25° = 0.9
+    # with the unlagged rate; the wrong sign would give -0.9.
+    assert np.corrcoef(x[keep, 0], -flight.wind_dot(t[keep])[:, 2])[0, 1] > 0.5
+
+
+def test_gust_inputs_need_the_air_velocity_topic(tmp_path):
+    with pytest.raises(ConfigError, match='q_gust_hat need the wind.*use_air_velocity is false'):
+        SamplerConfig(inputs=('alpha', 'q_gust_hat'), use_air_velocity=False)
+    flight = GustyFlight()
+    bag = tmp_path / 'no_air'
+    with BagWriter(bag) as writer:
+        for kind, t_ns, msg in flight.messages({'imu': 0.01, 'odom': 0.01}, 1.0):
+            writer.write(kind, t_ns, msg)
+    with pytest.raises(BagError,
+                       match='no /air_velocity topic, and the inputs r_gust_hat need the wind'):
+        sample_bag(bag, TEST_VEHICLE, SamplerConfig(inputs=('alpha', 'r_gust_hat'),
+                                                    with_coefficients=False))
