@@ -46,6 +46,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         metavar='LEVEL',
                         help='turbulence of the training and validation flights: none (a '
                              'calm-air flight test), light, moderate (default) or severe')
+    parser.add_argument('--gust-inputs', choices=('auto', 'on', 'off'), default='auto',
+                        help='add the rotational-gust inputs of the measured wind (q_gust_hat, '
+                             'r_gust_hat) beside q_hat and r_hat: auto (default) when the '
+                             'training flights are turbulent')
     parser.add_argument('--calibration', action='store_true',
                         help='also fly a turbulent check flight and score the coverage of the '
                              "networks' 90%% intervals on it and on the calm flight")
@@ -59,7 +63,8 @@ def run(args: argparse.Namespace) -> int:
     config = StudyConfig(aircraft=tuple(args.aircraft), seeds=tuple(args.seeds),
                          guard=args.guard, alpha_dot=args.alpha_dot,
                          calibration=args.calibration,
-                         training_turbulence=args.training_turbulence)
+                         training_turbulence=args.training_turbulence,
+                         gust_inputs={'auto': None, 'on': True, 'off': False}[args.gust_inputs])
 
     def progress(line: str) -> None:
         print(f'outside-fdm: {line}', flush=True)

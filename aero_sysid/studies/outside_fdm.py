@@ -13,7 +13,10 @@ scored against JSBSim's own truth at the true state.
 Two groups (:data:`GROUPS`) are fitted separately: longitudinal (CL, CD, Cm over α, q̂, V, δe,
 δt, optionally α̇̂) and lateral (CY, Cl, Cn over β, p̂, r̂, δa, δr, and α: the lateral
 derivatives change with α, and the linear region is where α < 10°), each with the inputs its
-MLP sees (:attr:`Group.mlp_inputs`; the others enter linearly). Figures: coefficient NRMS
+MLP sees (:attr:`Group.mlp_inputs`; the others enter linearly). On turbulent training
+flights both groups also get the rotational-gust input of the measured wind beside their
+damping rate (:data:`GUST_BESIDE`; its true value is 0, the truth's rates being relative to the
+air). Figures: coefficient NRMS
 on ``calm``, and per linear-region derivative (α < 10°) the median absolute and relative error
 against the reference (longitudinal without α̇̂: the quasi-steady reference of
 :func:`~aero_sysid.studies.rpv_study.quasi_steady_derivatives`; otherwise the recorded
@@ -137,6 +140,13 @@ GROUPS = {
                      (('Cl', 'p_hat'), ('Cl', 'aileron'), ('Cn', 'r_hat'), ('Cn', 'beta'),
                       ('Cn', 'rudder')), mlp_inputs=('alpha', 'beta')),
 }
+# The rotational-gust input of each group and the rate it goes beside (the air's rotation the
+# gyro's rate misses). Measured (moderate turbulence, seeds 0-2, against the same study
+# without them): both methods' errors 0.59x and 0.61x (geometric means over 75 figures), OLS
+# T37 Cm_α 0.84 -> 0.12, c310 Cm_α 0.87 -> 0.13, 737 Cn_β 0.14 -> 0.009; worse: pa28 Cm_q̂
+# 0.08 -> 0.13 (its damping acts on the inertial rate), A4 Cn_δr 0.05 -> 0.10.
+GUST_BESIDE = {'longitudinal': ('q_hat', 'q_gust_hat'), 'lateral': ('r_hat', 'r_gust_hat')}
+
 # The network of the RPV study (32x32, weight decay 1e-5, three members); early stopping after
 # 100 stale epochs keeps a 100 s, 50 Hz flight's fit well inside a minute on one core.
 # Controls (elevator, aileron, rudder, throttle) enter through the linear path only: with them
@@ -158,7 +168,11 @@ class StudyConfig:
     ``training_turbulence``: the turbulence of the ``train`` and ``validation`` flights (a
     level of :data:`~aero_sysid.sim.jsbsim_flight.TURBULENCE`; 'none' is a calm-air flight
     test). Flights other than 'moderate' are kept as ``train_<level>`` and
-    ``validation_<level>``, so one flight folder serves every level.
+    ``validation_<level>``, so one flight folder serves every level. ``gust_inputs``: add the
+    rotational-gust inputs of the measured wind (:data:`GUST_BESIDE`,
+    :mod:`~aero_sysid.sampling.gusts`) to the groups; None: when the training flights are
+    flown in turbulence, as a flight-test engineer would (in calm air they are sensor noise
+    only, measured: calm-air losses to OLS 4 → 5 with them, figures 0.93x).
     """
 
     aircraft: tuple[str, ...] = ('pa28', 'c310', '737', 'T37', 'A4', 'DHC6', 'J3Cub')
@@ -170,6 +184,7 @@ class StudyConfig:
     alpha_dot: bool = False
     calibration: bool = False
     training_turbulence: str = 'moderate'
+    gust_inputs: Optional[bool] = None
 
     def __post_init__(self) -> None:
         if self.guard not in ('flight', 'blocks'):
@@ -177,12 +192,23 @@ class StudyConfig:
         if not self.seeds or not self.aircraft:
             raise ConfigError('the study needs at least one aircraft and one seed')
 
+    @property
+    def uses_gust_inputs(self) -> bool:
+        """Whether the groups carry the rotational-gust inputs (``gust_inputs``)."""
+        if self.gust_inputs is None:
+            return self.training_turbulence != 'none'
+        return self.gust_inputs
+
     def group(self, name: str) -> Group:
-        """The group ``name`` with α̇̂ added to the longitudinal inputs when asked."""
+        """The group ``name`` with α̇̂ (longitudinal) and the gust inputs added when asked."""
         g = GROUPS[name]
+        inputs = list(g.inputs)
+        if self.uses_gust_inputs:
+            rate, gust = GUST_BESIDE[name]
+            inputs.insert(inputs.index(rate) + 1, gust)
         if self.alpha_dot and name == 'longitudinal':
-            return replace(g, inputs=g.inputs + (ALPHA_DOT,))
-        return g
+            inputs.append(ALPHA_DOT)
+        return replace(g, inputs=tuple(inputs))
 
     @property
     def flights(self) -> dict[str, FlightSpec]:
@@ -208,6 +234,7 @@ class StudyConfig:
                 'training': self.training.to_dict(), 'guard': self.guard,
                 'alpha_dot': self.alpha_dot, 'calibration': self.calibration,
                 'training_turbulence': self.training_turbulence,
+                'gust_inputs': self.uses_gust_inputs,
                 'mlp_inputs': {n: self.group(n).mlp_names(self.training) for n in GROUPS},
                 'flights': {n: vars(s) for n, s in self.flights.items()}}
 
@@ -248,13 +275,16 @@ def training_samples(path: Path, settings: OfflineSettings,
     sampler = replace(settings.sampler, inputs=group.inputs, coefficients=group.coefficients)
     samples = sample_bag(path, settings.vehicle, sampler, geometry=settings.geometry)
     truth = read_truth(path, ('truth/inputs', 'truth/coefficients'))
-    columns = []
-    for topic, names in (('truth/inputs', group.inputs),
-                         ('truth/coefficients', group.coefficients)):
-        index = truth[topic].index_at(samples.stamps)
-        if np.any(index < 0):
-            raise BagError(f'{path}: {topic} has no message at {np.sum(index < 0)} sample stamps')
-        columns.append(np.stack([truth[topic].get(n)[index] for n in names], axis=1))
+    index = {}
+    for topic in ('truth/inputs', 'truth/coefficients'):
+        index[topic] = truth[topic].index_at(samples.stamps)
+        if np.any(index[topic] < 0):
+            raise BagError(f'{path}: {topic} has no message at {np.sum(index[topic] < 0)} '
+                           'sample stamps')
+    coefficients = truth['truth/coefficients']
+    columns = [truth['truth/inputs'].inputs_at(group.inputs, index['truth/inputs']),
+               np.stack([coefficients.get(n)[index['truth/coefficients']]
+                         for n in group.coefficients], axis=1)]
     # The truth inputs carry none of the measured inputs' noise: it is measured from them.
     return samples, replace(samples, inputs=columns[0], coefficients=columns[1], input_noise=None)
 

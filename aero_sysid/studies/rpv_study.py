@@ -219,8 +219,7 @@ def load_flight(path: 'str | Path', vehicle: Vehicle, sampler: SamplerConfig = S
             raise BagError(f'{path}: {topic} has no message at {np.sum(index[topic] < 0)} '
                            'sample stamps')
     inputs, coefficients = truth['truth/inputs'], truth['truth/coefficients']
-    true_inputs = np.stack([inputs.get(n)[index['truth/inputs']]
-                            for n in samples.input_names], axis=1)
+    true_inputs = inputs.inputs_at(samples.input_names, index['truth/inputs'])
     true_coefficients = np.stack([coefficients.get(n)[index['truth/coefficients']]
                                   for n in samples.coefficient_names], axis=1)
     derivatives, j = truth['truth/derivatives'], index['truth/derivatives']

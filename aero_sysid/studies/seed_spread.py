@@ -35,9 +35,13 @@ from aero_sysid.studies.rpv_study import (
 COEFFICIENTS = ('CL', 'Cm')
 BOOTSTRAP = 200          # block-bootstrap resamples of a median's difference
 # The same linear model evaluated by torch (the network's linear path) and by numpy (OlsModel):
-# predictions agree to ~1e-13 relative (float64 rounding of a 6-term affine map, standardised
-# and unstandardised); 1e-9 of a figure is that with margin, and 1e-5 below any real loss.
-SAME_MODEL = 1e-9
+# predictions agree to ~1e-13 relative on well-conditioned inputs (float64 rounding of an affine
+# map, standardised and unstandardised), but a figure moves by up to the conditioning of the
+# regressors times that: measured 7.9e-9 relative with MKL_CBWR=COMPATIBLE on a short JSBSim
+# flight, 4.6e-9 on calm-air JSBSim flights whose rotational-gust inputs are noise a thousandth
+# the size of the rates. 1e-7 of a figure covers both with margin and is 1e-4 below any real
+# loss measured (>= 1e-3 relative).
+SAME_MODEL = 1e-7
 
 
 def _block(d: np.ndarray) -> int:

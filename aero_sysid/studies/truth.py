@@ -10,6 +10,7 @@ from aero_sysid.errors import BagError, InvalidMessage
 from aero_sysid.messages.arrays import decode
 from aero_sysid.messages.bagio import read_messages
 from aero_sysid.messages.records import NS_PER_S
+from aero_sysid.sampling.samples import GUST_INPUTS
 
 TRUTH_TOPICS = ('truth/coefficients', 'truth/derivatives', 'truth/inputs')
 
@@ -47,6 +48,15 @@ class TruthSeries:
         nearest = np.where(np.abs(self.stamps[before] - stamps)
                            <= np.abs(self.stamps[after] - stamps), before, after)
         return np.where(np.abs(self.stamps[nearest] - stamps) <= tolerance, nearest, -1)
+
+    def inputs_at(self, names: Sequence[str], index: np.ndarray) -> np.ndarray:
+        """The true model inputs ``names`` at rows ``index`` of ``truth/inputs``: (M, len(names)).
+
+        The truth's rates are the body rates relative to the air, so the rotational-gust inputs
+        (which turn the gyro's rates into those, :mod:`~aero_sysid.sampling.gusts`) are 0.
+        """
+        return np.stack([np.zeros(len(index)) if n in GUST_INPUTS else self.get(n)[index]
+                         for n in names], axis=1)
 
 
 def read_truth(path: 'str | Path',

@@ -167,3 +167,27 @@ def test_full_study_network_never_loses_to_ols(tmp_path):
         assert entry['seeds_losing'] <= 1, entry
         assert (entry['network']['median']
                 <= entry['ols']['median'] + entry['standard_error'] + 1e-9), entry
+
+
+@pytest.mark.parametrize('group, rate, gust', [('longitudinal', 'q_hat', 'q_gust_hat'),
+                                               ('lateral', 'r_hat', 'r_gust_hat')])
+def test_gust_inputs_carry_the_air_rotation_the_gyro_misses(pa28_folder, group, rate, gust):
+    paths = of.fly_flights('pa28', pa28_folder, SHORT)
+    settings = offline_settings(pa28_folder / of.VEHICLE_FILE)
+    samples, perfect = of.training_samples(paths['train'], settings, SHORT.group(group))
+    names = list(samples.input_names)
+    # JSBSim's rate truth is relative to the air (velocities/[pqr]-aero-rad_sec): the gyro's
+    # rate minus it is the turbulence's rotation, plus the gyro's noise and bias.
+    missed = samples.inputs[:, names.index(rate)] - perfect.inputs[:, names.index(rate)]
+    estimate = samples.inputs[:, names.index(gust)]
+    assert np.all(perfect.inputs[:, names.index(gust)] == 0.0)
+    # JSBSim turns its rotational gusts into body axes from the wind's azimuth, not the
+    # flight path's, so their sign depends on the heading (docs/results.md): |r| is judged.
+    # Measured on this flight: -0.93 (pitch), +0.88 (yaw), where the gyro's rate correlates
+    # with the air-relative one at 0.28 and 0.70 only. 0.8 leaves room for the sensor noise on
+    # the two velocities whose difference is differentiated; without the input the figure
+    # does not exist (0).
+    r = np.corrcoef(estimate, missed)[0, 1]
+    assert abs(r) > 0.8, r
+    # In calm air they would be sensor noise only: the study leaves them out there.
+    assert gust not in replace(SHORT, training_turbulence='none').group(group).inputs
