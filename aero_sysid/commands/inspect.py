@@ -5,11 +5,14 @@ the header stamps; the mass topic, which has none, from its log times); then the
 ``fit`` computes them (the same offline settings and time windows) and the excitation of each
 model input: spread, range, frequency band, variance inflation, the correlation between inputs,
 the condition number of the regressors and which inputs' derivatives the flight can separate
-(:mod:`aero_sysid.sampling.quality`). With ``--out DIR``: ``DIR/quality.json`` (the same
-numbers) and ``DIR/states.png`` (the inputs and coefficients against time), written atomically.
+(:mod:`aero_sysid.sampling.quality`). With an ``air_velocity`` topic, also how large the air's
+own rotation is beside the body rates the inputs hold (:func:`gust_rotation`). With ``--out
+DIR``: ``DIR/quality.json`` (the same numbers) and ``DIR/states.png`` (the inputs and
+coefficients against time), written atomically.
 """
 
 import argparse
+from dataclasses import replace
 import io
 import json
 import math
@@ -25,15 +28,24 @@ from aero_sysid.commands.samples import (
     measured_note,
     measured_samples,
     offline_settings,
+    OfflineSettings,
     propulsion_note,
 )
 from aero_sysid.errors import ConfigError
 from aero_sysid.messages.bagio import bag_topics
 from aero_sysid.messages.records import KINDS, NS_PER_S
-from aero_sysid.messages.topics import state_topics, topic_names
+from aero_sysid.messages.topics import state_topics, topic_names, TopicNames
 from aero_sysid.sampling.quality import bag_span, Excitation, excitation, stream_quality
 from aero_sysid.sampling.rates import topic_stamps
 from aero_sysid.sampling.samples import SampleSet
+
+# Rate input → its rotational-gust input (aero_sysid/sampling/gusts.py).
+GUST_OF = {'q_hat': 'q_gust_hat', 'r_hat': 'r_gust_hat'}
+# Spread of a gust input over its rate's, measured on JSBSim's development aircraft (100 s
+# cards, realistic sensor noise): calm air 0.14-0.52 (the wind sensors' noise, lagged),
+# moderate turbulence 0.99-2.15. Printed with the figures, so a reader can place a flight.
+GUST_SCALE_NOTE = ("JSBSim: calm air 0.14-0.52, the wind sensors' noise; "
+                   'moderate turbulence 0.99-2.15')
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -57,6 +69,26 @@ def _excitation_json(e: Excitation) -> dict[str, Any]:
                    for j, name in enumerate(e.names)},
         'correlation': [[_finite(v) for v in row] for row in e.correlation],
         'condition_number': _finite(e.condition)}
+
+
+def gust_rotation(bag: Path, settings: OfflineSettings, args: argparse.Namespace,
+                  names: TopicNames) -> dict[str, float]:
+    """Spread of each rate input's rotational-gust input over the rate's, on the same samples.
+
+    For the inputs among ``settings``' that have one (:data:`GUST_OF`) and whose gust input is
+    not already listed; the bag is sampled again with the gust inputs added (they need its
+    ``air_velocity`` topic). Large figures mean the damping terms see rates no gyro measures.
+    """
+    inputs = settings.sampler.inputs
+    rates = [n for n in inputs if n in GUST_OF and GUST_OF[n] not in inputs]
+    if not rates:
+        return {}
+    sampler = replace(settings.sampler, inputs=tuple(rates) + tuple(GUST_OF[n] for n in rates),
+                      use_air_velocity=True)
+    s = measured_samples(bag, replace(settings, sampler=sampler), args, names=names)
+    spread = s.inputs.std(axis=0)
+    return {GUST_OF[n]: float(spread[len(rates) + i] / spread[i]) if spread[i] > 0 else math.inf
+            for i, n in enumerate(rates)}
 
 
 def _figure(samples: SampleSet, start_ns: int, path: Path) -> None:
@@ -118,11 +150,19 @@ def run(args: argparse.Namespace) -> int:
              if math.isfinite(e.correlation[i, j])]
     for r, a, b in sorted(pairs, reverse=True)[:3]:
         print(f'  |correlation| {a}/{b}: {r:.3f}')
+    gusts = gust_rotation(args.bag, settings, args, names) if 'air_velocity' in kind_of.values() \
+        else {}
+    if gusts:
+        figures = ', '.join(f'{g} {v:.2f}x' for g, v in gusts.items())
+        print(f"aero-sysid inspect: the air's own rotation from the measured wind, spread over "
+              f"the rate's: {figures} ({GUST_SCALE_NOTE}); in turbulence list them beside the "
+              'rates in sampler.inputs (docs/interface.md)')
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
         report = {'bag': str(args.bag), 'span_s': [start_ns / NS_PER_S, end_ns / NS_PER_S],
                   'topics': streams, 'samples': len(samples), 'rejected': counters,
-                  'sampler': settings.describe(), 'excitation': _excitation_json(e)}
+                  'sampler': settings.describe(), 'excitation': _excitation_json(e),
+                  'gust_rotation': {g: _finite(v) for g, v in gusts.items()}}
         atomic_write_text(args.out / 'quality.json', json.dumps(report, indent=1) + '\n')
         _figure(samples, start_ns, args.out / 'states.png')
         print(f'aero-sysid inspect: wrote {args.out / "quality.json"} and '

@@ -96,6 +96,26 @@ def test_inspect_reports_rates_jitter_and_excitation(files, tmp_path, capsys):
     assert 'condition number' in capsys.readouterr().out
 
 
+def test_inspect_measures_the_air_rotation_turbulence_brings(files, tmp_path, capsys):
+    bag, params = files
+    assert main(['inspect', str(bag), '--vehicle', str(params), '--out', str(tmp_path)]) == 0
+    calm = json.loads((tmp_path / 'quality.json').read_text())['gust_rotation']['q_gust_hat']
+    # Calm air and a noise-free recorder: odometry and the CG-corrected vane agree, and the
+    # wind is rounding (measured 2.6e-6 of q_hat's spread).
+    assert calm < 1e-3
+    flight = simulate(load_vehicle(CONFIG), ('trim:duration=1',
+                                             '3211:amplitude=0.05,unit=0.3,settle=2'),
+                      seed=4, turbulence='moderate')
+    rough = write_bag(record(flight, REC, seed=5), tmp_path / 'turbulent')
+    assert main(['inspect', str(rough), '--vehicle', str(params), '--out',
+                 str(tmp_path / 'rough')]) == 0
+    report = json.loads((tmp_path / 'rough' / 'quality.json').read_text())
+    # Moderate Dryden gusts on this card: the wind's gradient is a sizeable share of the pitch
+    # rate (measured 0.32; 0.17 at the light level), far above the calm flight's rounding.
+    assert report['gust_rotation']['q_gust_hat'] > 0.1
+    assert "the air's own rotation" in capsys.readouterr().out
+
+
 def test_fit_prints_its_offline_settings_and_takes_windows(files, tmp_path, capsys):
     bag, params = files
     with pytest.raises(SystemExit):
