@@ -31,11 +31,17 @@ from aero_sysid.commands.samples import (
     OfflineSettings,
     propulsion_note,
 )
-from aero_sysid.errors import ConfigError
+from aero_sysid.errors import BagError, ConfigError
 from aero_sysid.messages.bagio import bag_topics
 from aero_sysid.messages.records import KINDS, NS_PER_S
 from aero_sysid.messages.topics import state_topics, topic_names, TopicNames
-from aero_sysid.sampling.quality import bag_span, Excitation, excitation, stream_quality
+from aero_sysid.sampling.quality import (
+    bag_span,
+    Excitation,
+    excitation,
+    MIN_SPREAD,
+    stream_quality,
+)
 from aero_sysid.sampling.rates import topic_stamps
 from aero_sysid.sampling.samples import SampleSet
 
@@ -72,23 +78,31 @@ def _excitation_json(e: Excitation) -> dict[str, Any]:
 
 
 def gust_rotation(bag: Path, settings: OfflineSettings, args: argparse.Namespace,
-                  names: TopicNames) -> dict[str, float]:
-    """Spread of each rate input's rotational-gust input over the rate's, on the same samples.
+                  names: TopicNames) -> tuple[dict[str, float], str]:
+    """Spread of each rate input's rotational-gust input over the rate's, and why there is none.
 
-    For the inputs among ``settings``' that have one (:data:`GUST_OF`) and whose gust input is
-    not already listed; the bag is sampled again with the gust inputs added (they need its
-    ``air_velocity`` topic). Large figures mean the damping terms see rates no gyro measures.
+    For the inputs among ``settings``' that have one (:data:`GUST_OF`), whose gust input is not
+    already listed and that are excited (spread above
+    :data:`~aero_sysid.sampling.quality.MIN_SPREAD`): the bag is sampled once more with the
+    gust inputs added (they need its ``air_velocity`` topic), and both spreads come from those
+    samples. Large figures mean the damping terms see rates no gyro measures. Returns the
+    figures (gust input → ratio) and, when there are none, the reason ('' with figures).
     """
+    if settings.sampler.use_air_velocity is False:
+        return {}, 'the file ignores air_velocity (sampler.air_velocity)'
     inputs = settings.sampler.inputs
     rates = [n for n in inputs if n in GUST_OF and GUST_OF[n] not in inputs]
     if not rates:
-        return {}
-    sampler = replace(settings.sampler, inputs=tuple(rates) + tuple(GUST_OF[n] for n in rates),
-                      use_air_velocity=True)
-    s = measured_samples(bag, replace(settings, sampler=sampler), args, names=names)
+        return {}, 'no q_hat or r_hat input without its gust input'
+    sampler = replace(settings.sampler, inputs=tuple(rates) + tuple(GUST_OF[n] for n in rates))
+    try:
+        s = measured_samples(bag, replace(settings, sampler=sampler), args, names=names)
+    except BagError as exc:
+        return {}, f'not measured ({exc})'
     spread = s.inputs.std(axis=0)
-    return {GUST_OF[n]: float(spread[len(rates) + i] / spread[i]) if spread[i] > 0 else math.inf
-            for i, n in enumerate(rates)}
+    out = {GUST_OF[n]: float(spread[len(rates) + i] / spread[i])
+           for i, n in enumerate(rates) if spread[i] > MIN_SPREAD}
+    return out, '' if out else 'q_hat and r_hat are not excited'
 
 
 def _figure(samples: SampleSet, start_ns: int, path: Path) -> None:
@@ -150,19 +164,22 @@ def run(args: argparse.Namespace) -> int:
              if math.isfinite(e.correlation[i, j])]
     for r, a, b in sorted(pairs, reverse=True)[:3]:
         print(f'  |correlation| {a}/{b}: {r:.3f}')
-    gusts = gust_rotation(args.bag, settings, args, names) if 'air_velocity' in kind_of.values() \
-        else {}
+    gusts, why = ({}, 'no air_velocity topic') if 'air_velocity' not in kind_of.values() \
+        else gust_rotation(args.bag, settings, args, names)
     if gusts:
         figures = ', '.join(f'{g} {v:.2f}x' for g, v in gusts.items())
         print(f"aero-sysid inspect: the air's own rotation from the measured wind, spread over "
               f"the rate's: {figures} ({GUST_SCALE_NOTE}); in turbulence list them beside the "
               'rates in sampler.inputs (docs/interface.md)')
+    elif 'air_velocity' in kind_of.values():
+        print(f"aero-sysid inspect: the air's own rotation: {why}")
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
         report = {'bag': str(args.bag), 'span_s': [start_ns / NS_PER_S, end_ns / NS_PER_S],
                   'topics': streams, 'samples': len(samples), 'rejected': counters,
                   'sampler': settings.describe(), 'excitation': _excitation_json(e),
-                  'gust_rotation': {g: _finite(v) for g, v in gusts.items()}}
+                  'gust_rotation': {g: _finite(v) for g, v in gusts.items()},
+                  'gust_rotation_note': why}
         atomic_write_text(args.out / 'quality.json', json.dumps(report, indent=1) + '\n')
         _figure(samples, start_ns, args.out / 'states.png')
         print(f'aero-sysid inspect: wrote {args.out / "quality.json"} and '

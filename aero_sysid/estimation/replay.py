@@ -93,7 +93,8 @@ def replay_bag(bag: Path, vehicle_file: Path, model_file: Path, out: Path, *,
     kinds: dict[str, str] = {}   # topic -> kind
 
     def choose(present: Mapping[str, str]) -> Collection[str]:
-        required = {'imu', 'odom'} | ({'controls'} if config.control_names else set())
+        required = ({'imu', 'odom'} | ({'controls'} if config.control_names else set())
+                    | ({'air_velocity'} if config.gust_inputs else set()))
         kinds.update(state_topics(bag, present, names,
                                   {k: k for k in KINDS if k in sampler.kinds}, required))
         return list(kinds)

@@ -10,8 +10,10 @@ reason (docs/results.md).
 
 The wind is measured: with an ``air_velocity`` topic the sampler has the velocity over ground
 and the velocity relative to the air, both in body axes, and their difference is the wind
-(v_g, w_g), body FRD, m/s. Its rotation follows the MIL-F-8785C / MIL-HDBK-1797 forms, with
-Etkin's signs (q_g = −∂w_g/∂x, r_g = ∂v_g/∂x; Taylor's frozen field turns ∂/∂x into d/dt / V):
+(u_g, v_g, w_g), body FRD, m/s. What the airframe flies through is its change in a frame that
+does not turn with the body (:func:`wind_rates`: a steady wind seen from a pitching body
+changes too). Its rotation follows the MIL-F-8785C / MIL-HDBK-1797 forms, with Etkin's signs
+(q_g = −∂w_g/∂x, r_g = ∂v_g/∂x; Taylor's frozen field turns ∂/∂x into d/dt / V):
 
     q_g = −ẇ_g / V, lagged by τ_q = 4b / (πV)
     r_g = +v̇_g / V, lagged by τ_r = 3b / (πV)
@@ -34,6 +36,20 @@ from aero_sysid.messages.records import NS_PER_S
 # MIL-F-8785C rotational-gust time constants, × b / V (s per (m / (m/s))).
 PITCH_LAG = 4.0 / math.pi
 YAW_LAG = 3.0 / math.pi
+
+
+def wind_rates(wind: np.ndarray, body_change: np.ndarray, rates: np.ndarray) -> np.ndarray:
+    """(M, 2) v̇_g, ẇ_g (m/s², body FRD): the wind's change in a frame that does not rotate.
+
+    ``wind`` (M, 3) u_g, v_g, w_g (m/s, body FRD); ``body_change`` (M, 2) the time derivatives
+    of its body v and w components, as the turning body sees them; ``rates`` (M, 3) p, q, r
+    (rad/s). A body turning at ω sees a steady wind W change by −ω × W; adding ω × W back
+    leaves the change the aircraft flies through: v̇ + (r u − p w), ẇ + (p v − q u).
+    """
+    u, v, w = wind[:, 0], wind[:, 1], wind[:, 2]
+    p, q, r = rates[:, 0], rates[:, 1], rates[:, 2]
+    return np.column_stack([body_change[:, 0] + r * u - p * w,
+                            body_change[:, 1] + p * v - q * u])
 
 
 class GustRateFilter:

@@ -44,7 +44,7 @@ from aero_sysid.sampling.differentiation import (
     smoothing_gain,
     StreamingDifferentiator,
 )
-from aero_sysid.sampling.gusts import GustRateFilter
+from aero_sysid.sampling.gusts import GustRateFilter, wind_rates
 from aero_sysid.sampling.rates import stream_periods
 from aero_sysid.sampling.samples import (
     ALL_COEFFICIENTS,
@@ -116,7 +116,9 @@ class SamplerConfig:
     relation between them is kept while the sensor noise of both (noise on the inputs biases
     every slope toward zero) is cut. The streaming :class:`CoefficientSampler` (the live nodes,
     ``replay``) does not smooth: its samples are used as they come.
-    ``with_coefficients=False``: inputs only (differentiation only if 'alpha_dot_hat' is an input).
+    ``with_coefficients=False``: inputs only (differentiation only if 'alpha_dot_hat' or a
+    rotational-gust input is an input). The rotational-gust inputs make ``air_velocity``
+    required (they are the measured wind's).
     ``use_air_velocity``/``use_thrust``: require the optional topic (True), ignore it (False), or
     use it from its first message on (None). With None and coefficients, the first ``max_gap``
     of data time waits for the topic, so a topic stamped like the IMU is used from the first
@@ -156,7 +158,7 @@ class SamplerConfig:
         _check_names('inputs', self.inputs, MODEL_INPUTS)
         if self.gust_inputs and self.use_air_velocity is False:
             raise ConfigError(f'sampler.inputs {", ".join(self.gust_inputs)} need the wind, '
-                              'which needs air_velocity (sampler.use_air_velocity is false)')
+                              'which needs air_velocity (sampler.air_velocity is ignore)')
         _check_names('coefficients', self.coefficients, ALL_COEFFICIENTS)
         if self.differentiator not in MODES:
             raise ConfigError(f'sampler.differentiator must be one of {", ".join(MODES)}, '
@@ -252,7 +254,7 @@ def offline_config(config: SamplerConfig, explicit: Collection[str]) -> SamplerC
 
 def _optional_streams(config: SamplerConfig) -> dict[str, Optional[bool]]:
     """Optional aligned kind → required (True), ignored (False) or used once seen (None)."""
-    return {'air_velocity': config.use_air_velocity,
+    return {'air_velocity': True if config.gust_inputs else config.use_air_velocity,
             'thrust': config.use_thrust if config.with_coefficients else False}
 
 
@@ -282,8 +284,8 @@ class _AirData:
     beta: float          # rad
     dynamic_pressure: float  # Pa
     flags: int           # FLAG_AIR_VELOCITY, FLAG_AIR_DATA of the sample
-    wind_v: float        # the wind, body FRD (m/s): velocity over ground minus air velocity;
-    wind_w: float        # NaN without a measured air velocity
+    wind: tuple[float, float, float]   # body FRD (m/s): velocity over ground minus air
+                                       # velocity; NaN without a measured air velocity
 
 
 class CoefficientSampler:
@@ -565,7 +567,7 @@ class CoefficientSampler:
             else:
                 signals = np.append(state.values['imu'][:3], air.alpha)  # p, q, r, α
                 if self._gust is not None:                                  # v_g, w_g
-                    signals = np.append(signals, (air.wind_v, air.wind_w))
+                    signals = np.append(signals, air.wind[1:])
                 ready += self._differentiator.push(state.stamp_ns, signals, (state, air))
         return self._samples(ready)
 
@@ -582,8 +584,8 @@ class CoefficientSampler:
             velocity[measured] = kinematics.air_velocity_at_cg(
                 velocity[measured], rates[measured], np.array(self.geometry.air_data_frd),
                 self.geometry.upwash)
-        wind = np.full((len(states), 2), np.nan)
-        wind[measured] = odom[measured, 2:4] - velocity[measured, 1:3]
+        wind = np.full((len(states), 3), np.nan)
+        wind[measured] = odom[measured, 1:4] - velocity[measured]
         airspeed, alpha, beta = kinematics.air_data(velocity)
         density = np.broadcast_to(self.vehicle.density(odom[:, 0]), airspeed.shape)
         flags = np.where(measured, FLAG_AIR_VELOCITY, 0)
@@ -597,8 +599,8 @@ class CoefficientSampler:
             flags = flags | np.where(have, FLAG_AIR_DATA, 0)
         qbar = kinematics.dynamic_pressure(density, airspeed)
         return [_AirData(*a) for a in zip(airspeed.tolist(), alpha.tolist(), beta.tolist(),
-                                          qbar.tolist(), flags.tolist(), wind[:, 0].tolist(),
-                                          wind[:, 1].tolist())]
+                                          qbar.tolist(), flags.tolist(),
+                                          [tuple(w) for w in wind.tolist()])]
 
     def _held_at(self, kind: str, stamps_ns: np.ndarray) -> np.ndarray:
         """The held stream's latest value at or before each stamp (NaN before its first)."""
@@ -638,7 +640,7 @@ class CoefficientSampler:
         air = [a for (_, a), _ in ready]
         imu = np.array([s.values['imu'] for s in states])                   # (M, 6)
         rates, specific_force = imu[:, :3], imu[:, 3:]
-        derivatives = (None if ready[0][1] is None                          # (M, 4) or None
+        derivatives = (None if ready[0][1] is None                   # (M, 4 or 6) or None
                        else np.array([d for _, d in ready if d is not None]))
         airspeed = np.array([a.airspeed for a in air])
         alpha = np.array([a.alpha for a in air])
@@ -652,7 +654,8 @@ class CoefficientSampler:
         self._prune_held(int(stamps[-1]))
         controls = np.array([s.values['controls'] for s in states]) if self._controls else None
         gust = (None if self._gust is None or derivatives is None
-                else self._gust.filter(stamps, airspeed, derivatives[:, 4:6]))
+                else self._gust.filter(stamps, airspeed, wind_rates(
+                    np.array([a.wind for a in air]), derivatives[:, 4:6], rates)))
         inputs = kinematics.model_inputs(
             self.input_names, self.vehicle, airspeed=airspeed, alpha=alpha,
             beta=np.array([a.beta for a in air]), rates=rates,

@@ -24,7 +24,7 @@ from aero_sysid.identification.model import AeroModel
 from aero_sysid.messages import frames
 from aero_sysid.messages.arrays import LabelledArray
 from aero_sysid.sampling import kinematics
-from aero_sysid.sampling.samples import Sample
+from aero_sysid.sampling.samples import GUST_INPUTS, Sample
 from aero_sysid.sampling.vehicle import Vehicle
 from aero_sysid.sim.actuators import CONTROL_NAMES, SURFACE_SERVO
 from aero_sysid.sim.aerodynamics import ALPHA, COEFFICIENT_NAMES, INPUT_NAMES, RpvAerodynamics
@@ -72,10 +72,13 @@ def model_derivatives(model: AeroModel, vehicle: Vehicle) -> DerivativeSource:
     """A network's derivatives at the measured state, through :meth:`Estimator.estimate`.
 
     Raises:
-        ConfigError: the model takes 'alpha_dot_hat', which the measured state lacks.
+        ConfigError: the model takes 'alpha_dot_hat' or a rotational-gust input, which the
+            measured state lacks.
     """
-    if 'alpha_dot_hat' in model.input_names:
-        raise ConfigError('model_derivatives: the simulator hook measures no alpha_dot_hat')
+    missing = [n for n in model.input_names if n == 'alpha_dot_hat' or n in GUST_INPUTS]
+    if missing:
+        raise ConfigError(f'model_derivatives: the simulator hook measures no '
+                          f'{", ".join(missing)}')
     estimator = Estimator(model)
 
     def source(t: float, m: MeasuredState) -> Optional[TickEstimate]:

@@ -142,8 +142,8 @@ GROUPS = {
 }
 # The rotational-gust input of each group and the rate it goes beside (the air's rotation the
 # gyro's rate misses). Measured (moderate turbulence, seeds 0-2, against the same study
-# without them): both methods' errors 0.59x and 0.61x (geometric means over 75 figures), OLS
-# T37 Cm_α 0.84 -> 0.12, c310 Cm_α 0.87 -> 0.13, 737 Cn_β 0.14 -> 0.009; worse: pa28 Cm_q̂
+# without them): both methods' errors 0.59x and 0.60x (geometric means over 75 figures), OLS
+# T37 Cm_α 0.84 -> 0.11, c310 Cm_α 0.87 -> 0.13, 737 Cn_β 0.14 -> 0.008; worse: pa28 Cm_q̂
 # 0.08 -> 0.13 (its damping acts on the inertial rate), A4 Cn_δr 0.05 -> 0.10.
 GUST_BESIDE = {'longitudinal': ('q_hat', 'q_gust_hat'), 'lateral': ('r_hat', 'r_gust_hat')}
 

@@ -52,8 +52,10 @@ class TruthSeries:
     def inputs_at(self, names: Sequence[str], index: np.ndarray) -> np.ndarray:
         """The true model inputs ``names`` at rows ``index`` of ``truth/inputs``: (M, len(names)).
 
-        The truth's rates are the body rates relative to the air, so the rotational-gust inputs
-        (which turn the gyro's rates into those, :mod:`~aero_sysid.sampling.gusts`) are 0.
+        The truth's rates are the body rates relative to the air (JSBSim's aero rates; the
+        package's simulator has no rotational gusts, so its body rates are those), so the
+        rotational-gust inputs (which turn the gyro's rates into those,
+        :mod:`~aero_sysid.sampling.gusts`) are 0.
         """
         return np.stack([np.zeros(len(index)) if n in GUST_INPUTS else self.get(n)[index]
                          for n in names], axis=1)

@@ -111,7 +111,7 @@ def test_inspect_measures_the_air_rotation_turbulence_brings(files, tmp_path, ca
                  str(tmp_path / 'rough')]) == 0
     report = json.loads((tmp_path / 'rough' / 'quality.json').read_text())
     # Moderate Dryden gusts on this card: the wind's gradient is a sizeable share of the pitch
-    # rate (measured 0.32; 0.17 at the light level), far above the calm flight's rounding.
+    # rate (measured 0.34; 0.18 at the light level), far above the calm flight's rounding.
     assert report['gust_rotation']['q_gust_hat'] > 0.1
     assert "the air's own rotation" in capsys.readouterr().out
 

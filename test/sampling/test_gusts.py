@@ -11,12 +11,15 @@ import numpy as np
 import pytest
 
 from aero_sysid.errors import BagError, ConfigError
+from aero_sysid.estimation.replay import replay_bag
+from aero_sysid.identification.checkpoint import save_model
 from aero_sysid.messages.bagio import BagWriter
 from aero_sysid.messages.frames import frd_to_flu
-from aero_sysid.sampling.gusts import GustRateFilter, PITCH_LAG, YAW_LAG
+from aero_sysid.sampling.gusts import GustRateFilter, PITCH_LAG, wind_rates, YAW_LAG
 from aero_sysid.sampling.sampler import CoefficientSampler, sample_bag, SamplerConfig
 
 from flight_messages import AnalyticFlight, NS, odom, TEST_VEHICLE
+from model_factories import fitted_model
 
 SPAN = 10.0
 
@@ -74,7 +77,8 @@ def _reference(flight: GustyFlight, t: np.ndarray, dt: float = 1e-4) -> np.ndarr
     def slope(s: float, y: np.ndarray) -> np.ndarray:
         ts = np.array([s])
         speed = float(np.linalg.norm(flight.air_velocity(ts)[0]))
-        w_dot = flight.wind_dot(ts)[0]
+        # The wind's change in a non-rotating frame: its body change plus ω × W.
+        w_dot = flight.wind_dot(ts)[0] + np.cross(flight.rates(ts)[0], flight.wind(ts)[0])
         target = np.array([-w_dot[2] / speed, w_dot[1] / speed])
         return (target - y) / (np.array([PITCH_LAG, YAW_LAG]) * TEST_VEHICLE.span / speed)
 
@@ -110,7 +114,7 @@ def test_sampled_gust_inputs_follow_the_wind_lag_equations():
     expected_q = reference[:, 0] * TEST_VEHICLE.chord / (2 * speed)
     expected_r = reference[:, 1] * TEST_VEHICLE.span / (2 * speed)
     # The sampler holds each wind rate over its 10 ms step where the reference integrates
-    # the continuous lag: a lag of half a step, ω·T/2 = 1.3 % of the amplitude at 2.6 rad/s;
+    # the continuous lag: it runs half a step ahead, ω·T/2 = 1.3 % of the amplitude at 2.6 rad/s;
     # the 11-sample cubic's derivative error on these sinusoids is ~1e-7. 3 % of the
     # amplitude covers the first with margin and is far below a sign or lag error (100 %, 30 %).
     for got, want in ((x[keep, 0], expected_q), (x[keep, 2], expected_r)):
@@ -123,8 +127,58 @@ def test_sampled_gust_inputs_follow_the_wind_lag_equations():
     assert np.corrcoef(x[keep, 0], -flight.wind_dot(t[keep])[:, 2])[0, 1] > 0.5
 
 
+def test_the_cross_product_removes_a_steady_wind_seen_from_a_turning_body():
+    rng = np.random.default_rng(0)
+    wind, rates = rng.normal(size=(50, 3)) * 5.0, rng.normal(size=(50, 3)) * 0.5
+    body_change = -np.cross(rates, wind)[:, 1:]          # a wind fixed in the world
+    # ω × W cancels exactly, up to rounding of products of size 2.5 m/s² (1e-12 with margin).
+    np.testing.assert_allclose(wind_rates(wind, body_change, rates), 0.0, atol=1e-12)
+
+
+@dataclass(frozen=True)
+class SteadyWindFlight(AnalyticFlight):
+    """Pitching at a constant 0.3 rad/s through a steady world wind (5, 0, 2) m/s at t = 0.
+
+    Seen from the body the wind turns: u̇ = −q w, ẇ = q u, solved in closed form.
+    """
+
+    def rates(self, t: np.ndarray) -> np.ndarray:
+        return np.stack([np.zeros_like(t), np.full_like(t, 0.3), np.zeros_like(t)], -1)
+
+    def rates_dot(self, t: np.ndarray) -> np.ndarray:
+        return np.zeros((len(t), 3))
+
+    def wind(self, t: np.ndarray) -> np.ndarray:
+        c, s = np.cos(0.3 * t), np.sin(0.3 * t)
+        return np.stack([5.0 * c - 2.0 * s, np.zeros_like(t), 2.0 * c + 5.0 * s], -1)
+
+    def message(self, kind: str, t_ns: int) -> object:
+        if kind != 'odom':
+            return super().message(kind, t_ns)
+        t = np.array([t_ns / NS])
+        ground = self.air_velocity(t)[0] + self.wind(t)[0]
+        return odom(t_ns, frd_to_flu(ground), self.altitude(t)[0],
+                    orientation=(0.02, -0.05, 0.3, 0.95))
+
+
+def test_a_steady_wind_is_no_gust_however_the_body_turns():
+    flight = SteadyWindFlight()
+    config = SamplerConfig(inputs=('q_gust_hat', 'airspeed'), with_coefficients=False,
+                           differentiator='centred', use_air_velocity=True)
+    sampler = CoefficientSampler(TEST_VEHICLE, config)
+    messages = flight.messages({'imu': 0.01, 'odom': 0.01, 'air_velocity': 0.01}, 4.0)
+    x = np.array([s.inputs for s in [s for kind, _, msg in messages
+                                     for s in sampler.add(kind, msg)] + sampler.flush()])
+    # Differentiated in body axes alone, the turning wind would read q·u / V: up to 0.3 × 5.4 /
+    # 25 rad/s, a q_gust_hat of 5e-4 here. With ω × W added back it is zero but for the
+    # 11-sample cubic's derivative error on 0.3 rad/s sinusoids (~1e-9 of the amplitude);
+    # 1e-3 of the turning reading is far above that and far below a missing term.
+    turning = 0.3 * 5.4 / 25.0 * TEST_VEHICLE.chord / (2 * 25.0)
+    assert np.max(np.abs(x[:, 0])) < 1e-3 * turning
+
+
 def test_gust_inputs_need_the_air_velocity_topic(tmp_path):
-    with pytest.raises(ConfigError, match='q_gust_hat need the wind.*use_air_velocity is false'):
+    with pytest.raises(ConfigError, match='q_gust_hat need the wind.*air_velocity is ignore'):
         SamplerConfig(inputs=('alpha', 'q_gust_hat'), use_air_velocity=False)
     flight = GustyFlight()
     bag = tmp_path / 'no_air'
@@ -135,3 +189,13 @@ def test_gust_inputs_need_the_air_velocity_topic(tmp_path):
                        match='no /air_velocity topic, and the inputs r_gust_hat need the wind'):
         sample_bag(bag, TEST_VEHICLE, SamplerConfig(inputs=('alpha', 'r_gust_hat'),
                                                     with_coefficients=False))
+    # Replay (the estimator's path) names the topic too, instead of dropping every sample.
+    x = np.array([[0.05, 1e-4, 25.0]]) + np.random.default_rng(0).normal(size=(50, 3)) * 0.01
+    model = fitted_model(('alpha', 'q_gust_hat', 'airspeed'), ('CL',), x)
+    save_model(model, tmp_path / 'm.pt')
+    params = tmp_path / 'vehicle.yaml'     # the vehicle alone: replay takes the model's names
+    params.write_text('/**:\n  ros__parameters:\n    vehicle:\n' + ''.join(
+        f'      {k}: {v}\n' for k, v in TEST_VEHICLE.to_parameters().items()))
+    with pytest.raises(BagError, match='required topic.*air_velocity'):
+        replay_bag(bag, params, tmp_path / 'm.pt', tmp_path / 'out')
+    assert not (tmp_path / 'out').exists()

@@ -183,7 +183,7 @@ def test_gust_inputs_carry_the_air_rotation_the_gyro_misses(pa28_folder, group, 
     assert np.all(perfect.inputs[:, names.index(gust)] == 0.0)
     # JSBSim turns its rotational gusts into body axes from the wind's azimuth, not the
     # flight path's, so their sign depends on the heading (docs/results.md): |r| is judged.
-    # Measured on this flight: -0.93 (pitch), +0.88 (yaw), where the gyro's rate correlates
+    # Measured on this flight: -0.94 (pitch), +0.89 (yaw), where the gyro's rate correlates
     # with the air-relative one at 0.28 and 0.70 only. 0.8 leaves room for the sensor noise on
     # the two velocities whose difference is differentiated; without the input the figure
     # does not exist (0).
