@@ -136,7 +136,7 @@ def test_the_cross_product_removes_a_steady_wind_seen_from_a_turning_body():
 
 
 @dataclass(frozen=True)
-class SteadyWindFlight(AnalyticFlight):
+class SteadyWindFlight(GustyFlight):
     """Pitching at a constant 0.3 rad/s through a steady world wind (5, 0, 2) m/s at t = 0.
 
     Seen from the body the wind turns: u̇ = −q w, ẇ = q u, solved in closed form.
@@ -152,13 +152,9 @@ class SteadyWindFlight(AnalyticFlight):
         c, s = np.cos(0.3 * t), np.sin(0.3 * t)
         return np.stack([5.0 * c - 2.0 * s, np.zeros_like(t), 2.0 * c + 5.0 * s], -1)
 
-    def message(self, kind: str, t_ns: int) -> object:
-        if kind != 'odom':
-            return super().message(kind, t_ns)
-        t = np.array([t_ns / NS])
-        ground = self.air_velocity(t)[0] + self.wind(t)[0]
-        return odom(t_ns, frd_to_flu(ground), self.altitude(t)[0],
-                    orientation=(0.02, -0.05, 0.3, 0.95))
+    def wind_dot(self, t: np.ndarray) -> np.ndarray:
+        """(N, 3) m/s², the body components' change: −ω × W."""
+        return -np.cross(self.rates(t), self.wind(t))
 
 
 def test_a_steady_wind_is_no_gust_however_the_body_turns():
