@@ -43,10 +43,8 @@ from aero_sysid.sampling.quality import (
     stream_quality,
 )
 from aero_sysid.sampling.rates import topic_stamps
-from aero_sysid.sampling.samples import SampleSet
+from aero_sysid.sampling.samples import GUST_OF, SampleSet
 
-# Rate input → its rotational-gust input (aero_sysid/sampling/gusts.py).
-GUST_OF = {'q_hat': 'q_gust_hat', 'r_hat': 'r_gust_hat'}
 # Spread of a gust input over its rate's, measured on JSBSim's development aircraft (100 s
 # cards, realistic sensor noise): calm air 0.14-0.52 (the wind sensors' noise, lagged),
 # moderate turbulence 0.99-2.15. Printed with the figures, so a reader can place a flight.
@@ -81,7 +79,8 @@ def gust_rotation(bag: Path, settings: OfflineSettings, args: argparse.Namespace
                   names: TopicNames) -> tuple[dict[str, float], str]:
     """Spread of each rate input's rotational-gust input over the rate's, and why there is none.
 
-    For the inputs among ``settings``' that have one (:data:`GUST_OF`), whose gust input is not
+    For the inputs among ``settings``' that have one
+    (:data:`~aero_sysid.sampling.samples.GUST_OF`), whose gust input is not
     already listed and that are excited (spread above
     :data:`~aero_sysid.sampling.quality.MIN_SPREAD`): the bag is sampled once more with the
     gust inputs added (they need its ``air_velocity`` topic), and both spreads come from those

@@ -94,7 +94,7 @@ def replay_bag(bag: Path, vehicle_file: Path, model_file: Path, out: Path, *,
 
     def choose(present: Mapping[str, str]) -> Collection[str]:
         required = ({'imu', 'odom'} | ({'controls'} if config.control_names else set())
-                    | ({'air_velocity'} if config.gust_inputs else set()))
+                    | ({'air_velocity'} if config.needs_air_velocity else set()))
         kinds.update(state_topics(bag, present, names,
                                   {k: k for k in KINDS if k in sampler.kinds}, required))
         return list(kinds)

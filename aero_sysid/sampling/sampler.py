@@ -207,6 +207,11 @@ class SamplerConfig:
         return tuple(n for n in self.inputs if n in GUST_INPUTS)
 
     @property
+    def needs_air_velocity(self) -> bool:
+        """Whether ``air_velocity`` is required: asked for, or the gust inputs' wind."""
+        return self.use_air_velocity is True or bool(self.gust_inputs)
+
+    @property
     def differentiates(self) -> bool:
         """Whether samples need ṗ, q̇, ṙ, α̇ or the wind's rates (the differentiator's delay)."""
         return self.with_coefficients or 'alpha_dot_hat' in self.inputs or bool(self.gust_inputs)
@@ -254,7 +259,7 @@ def offline_config(config: SamplerConfig, explicit: Collection[str]) -> SamplerC
 
 def _optional_streams(config: SamplerConfig) -> dict[str, Optional[bool]]:
     """Optional aligned kind → required (True), ignored (False) or used once seen (None)."""
-    return {'air_velocity': True if config.gust_inputs else config.use_air_velocity,
+    return {'air_velocity': True if config.needs_air_velocity else config.use_air_velocity,
             'thrust': config.use_thrust if config.with_coefficients else False}
 
 
@@ -284,8 +289,8 @@ class _AirData:
     beta: float          # rad
     dynamic_pressure: float  # Pa
     flags: int           # FLAG_AIR_VELOCITY, FLAG_AIR_DATA of the sample
-    wind: tuple[float, float, float]   # body FRD (m/s): velocity over ground minus air
-                                       # velocity; NaN without a measured air velocity
+    wind: Optional[tuple[float, float, float]]  # body FRD (m/s): velocity over ground minus
+    # air velocity, NaN without a measured air velocity; None when no gust input needs it
 
 
 class CoefficientSampler:
@@ -566,7 +571,7 @@ class CoefficientSampler:
                 ready.append(((state, air), None))
             else:
                 signals = np.append(state.values['imu'][:3], air.alpha)  # p, q, r, α
-                if self._gust is not None:                                  # v_g, w_g
+                if air.wind is not None:                                    # v_g, w_g
                     signals = np.append(signals, air.wind[1:])
                 ready += self._differentiator.push(state.stamp_ns, signals, (state, air))
         return self._samples(ready)
@@ -584,8 +589,11 @@ class CoefficientSampler:
             velocity[measured] = kinematics.air_velocity_at_cg(
                 velocity[measured], rates[measured], np.array(self.geometry.air_data_frd),
                 self.geometry.upwash)
-        wind = np.full((len(states), 3), np.nan)
-        wind[measured] = odom[measured, 1:4] - velocity[measured]
+        winds: list[Optional[tuple[float, float, float]]] = [None] * len(states)
+        if self._gust is not None:
+            wind = np.full((len(states), 3), np.nan)
+            wind[measured] = odom[measured, 1:4] - velocity[measured]
+            winds = [tuple(w) for w in wind.tolist()]
         airspeed, alpha, beta = kinematics.air_data(velocity)
         density = np.broadcast_to(self.vehicle.density(odom[:, 0]), airspeed.shape)
         flags = np.where(measured, FLAG_AIR_VELOCITY, 0)
@@ -599,8 +607,7 @@ class CoefficientSampler:
             flags = flags | np.where(have, FLAG_AIR_DATA, 0)
         qbar = kinematics.dynamic_pressure(density, airspeed)
         return [_AirData(*a) for a in zip(airspeed.tolist(), alpha.tolist(), beta.tolist(),
-                                          qbar.tolist(), flags.tolist(),
-                                          [tuple(w) for w in wind.tolist()])]
+                                          qbar.tolist(), flags.tolist(), winds)]
 
     def _held_at(self, kind: str, stamps_ns: np.ndarray) -> np.ndarray:
         """The held stream's latest value at or before each stamp (NaN before its first)."""
@@ -757,7 +764,7 @@ def sample_bag(path: 'str | Path', vehicle: Vehicle, config: SamplerConfig = Sam
         config = replace(config, use_thrust=find_topic(
             path, names.resolve(wanted['thrust']), present) is not None)
     require = ['imu', 'odom'] + (['controls'] if config.control_names else [])
-    require += ['air_velocity'] if config.use_air_velocity else []
+    require += ['air_velocity'] if config.needs_air_velocity else []
     require += ['thrust'] if config.use_thrust and config.with_coefficients else []
     kind_of = state_topics(path, present, names,
                            {k: wanted[k] for k in KINDS if k in used_kinds(config)}, require)

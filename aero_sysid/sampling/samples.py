@@ -18,7 +18,8 @@ KINEMATIC_INPUTS = ('alpha', 'beta', 'q_hat', 'p_hat', 'r_hat', 'alpha_dot_hat',
 CONTROL_INPUTS = ('elevator', 'aileron', 'rudder', 'throttle')
 # The rotational gusts of the measured wind (aero_sysid/sampling/gusts.py): inputs the sampler
 # computes from air data and odometry, opt-in, beside the rates they correct.
-GUST_INPUTS = ('q_gust_hat', 'r_gust_hat')
+GUST_OF = {'q_hat': 'q_gust_hat', 'r_hat': 'r_gust_hat'}     # body rate → its air rotation
+GUST_INPUTS = tuple(GUST_OF.values())
 MODEL_INPUTS = KINEMATIC_INPUTS + GUST_INPUTS + CONTROL_INPUTS   # every input the sampler knows
 # The axis sets a model can be identified on: name → (inputs, coefficients). Longitudinal is the
 # default above; lateral keeps alpha (Cl_r and Cn_p grow with lift); full is all six degrees of

@@ -51,7 +51,7 @@ from aero_sysid.identification.model import AeroModel
 from aero_sysid.identification.training import fit_model, linear_inputs, TrainingConfig
 from aero_sysid.identification.uncertainty import with_uncertainty
 from aero_sysid.sampling.sampler import sample_bag
-from aero_sysid.sampling.samples import KINEMATIC_INPUTS, SampleSet
+from aero_sysid.sampling.samples import GUST_OF, KINEMATIC_INPUTS, SampleSet
 from aero_sysid.studies.calibration import (
     calibrate_flight,
     COVERAGE_TARGET,
@@ -140,12 +140,12 @@ GROUPS = {
                      (('Cl', 'p_hat'), ('Cl', 'aileron'), ('Cn', 'r_hat'), ('Cn', 'beta'),
                       ('Cn', 'rudder')), mlp_inputs=('alpha', 'beta')),
 }
-# The rotational-gust input of each group and the rate it goes beside (the air's rotation the
-# gyro's rate misses). Measured (moderate turbulence, seeds 0-2, against the same study
+# The rate of each group its rotational-gust input (GUST_OF) goes beside (the air's rotation
+# the gyro's rate misses). Measured (moderate turbulence, seeds 0-2, against the same study
 # without them): both methods' errors 0.59x and 0.60x (geometric means over 75 figures), OLS
 # T37 Cm_α 0.84 -> 0.11, c310 Cm_α 0.87 -> 0.13, 737 Cn_β 0.14 -> 0.008; worse: pa28 Cm_q̂
 # 0.08 -> 0.13 (its damping acts on the inertial rate), A4 Cn_δr 0.05 -> 0.10.
-GUST_BESIDE = {'longitudinal': ('q_hat', 'q_gust_hat'), 'lateral': ('r_hat', 'r_gust_hat')}
+GUST_BESIDE = {'longitudinal': 'q_hat', 'lateral': 'r_hat'}
 
 # The network of the RPV study (32x32, weight decay 1e-5, three members); early stopping after
 # 100 stale epochs keeps a 100 s, 50 Hz flight's fit well inside a minute on one core.
@@ -204,8 +204,8 @@ class StudyConfig:
         g = GROUPS[name]
         inputs = list(g.inputs)
         if self.uses_gust_inputs:
-            rate, gust = GUST_BESIDE[name]
-            inputs.insert(inputs.index(rate) + 1, gust)
+            rate = GUST_BESIDE[name]
+            inputs.insert(inputs.index(rate) + 1, GUST_OF[rate])
         if self.alpha_dot and name == 'longitudinal':
             inputs.append(ALPHA_DOT)
         return replace(g, inputs=tuple(inputs))
