@@ -15,7 +15,8 @@ damping derivative a flight test identifies), and those are the reference
 (:func:`quasi_steady_derivatives`); the recorded ``truth/derivatives`` column is reported beside
 it. With α̇ among the inputs the recorded column is the reference. In turbulence the gusts make
 part of α̇ independent of the inputs: the reference is approximate there, and the Cm error has
-a floor from the α̇ term that no α̇-free model can see.
+a floor from the α̇ term that no α̇-free model can see. The elimination carries the thrust's
+normal component (the bag's ``thrust`` topic): on the clean flights it is 0.1 % of Cm_α.
 
 Stall (:func:`run_stall`): the shipped stall flight is a slow quasi-steady pull in which α, δe, V
 and δt move together along the trim curve, so it cannot separate their partials (trained on it
@@ -36,12 +37,13 @@ from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 
-from aero_sysid.errors import BagError, ConfigError
+from aero_sysid.errors import BagError, ConfigError, InvalidMessage
 from aero_sysid.identification.baselines import OlsModel
 from aero_sysid.identification.model import AeroModel
 from aero_sysid.identification.training import fit_model, TrainingConfig, TrainingReport
 from aero_sysid.identification.uncertainty import UncertainModel, with_uncertainty
 from aero_sysid.messages.bagio import read_messages
+from aero_sysid.messages.records import parse
 from aero_sysid.sampling.sampler import sample_bag, SamplerConfig
 from aero_sysid.sampling.samples import SampleSet
 from aero_sysid.sampling.vehicle import Vehicle
@@ -150,33 +152,44 @@ class Flight:
 
 def quasi_steady_derivatives(derivatives: TruthSeries, index: np.ndarray, airspeed: np.ndarray,
                              density: np.ndarray, vehicle: Vehicle,
-                             pairs: Sequence[tuple[str, str]]) -> dict[str, np.ndarray]:
+                             pairs: Sequence[tuple[str, str]], *,
+                             alpha: Optional[np.ndarray] = None,
+                             thrust: Optional[np.ndarray] = None) -> dict[str, np.ndarray]:
     """Truth derivatives with α̇ eliminated: what a model without an α̇ input can identify.
 
-    Wings level in calm air α̇ = q − γ̇ and m V γ̇ = q̄ S C_L − m g cos γ. With C_L = C_L,s +
-    C_Lα̇̂ α̇̂, α̇̂ = k α̇, k = c̄/(2V) and Z = q̄S/(mV) = ρVS/(2m):
-    α̇ (1 + Z k C_Lα̇̂) = q − Z C_L,s + g cos γ / V, so with D = 1 + Z k C_Lα̇̂
+    Wings level in calm air α̇ = q − γ̇ and m V γ̇ = q̄ S C_L + T_n − m g cos γ, where T_n =
+    X_T sin α − Z_T cos α is the thrust's component along the lift (body FRD thrust X_T, Z_T,
+    fixed in the body). With C_L = C_L,s + C_Lα̇̂ α̇̂, α̇̂ = k α̇, k = c̄/(2V) and Z = q̄S/(mV) =
+    ρVS/(2m): α̇ (1 + Z k C_Lα̇̂) = q − Z C_L,s − T_n/(mV) + g cos γ / V, so with D = 1 + Z k C_Lα̇̂
 
-        ∂α̇̂/∂q̂ = (1 − Z k C_Lq̂) / D,   ∂α̇̂/∂α = −Z k C_Lα / D,   ∂α̇̂/∂δe = −Z k C_Lδe / D
+        ∂α̇̂/∂q̂ = (1 − Z k C_Lq̂) / D,   ∂α̇̂/∂δe = −Z k C_Lδe / D,
+        ∂α̇̂/∂α = −k (Z C_Lα + (X_T cos α + Z_T sin α)/(mV)) / D
 
-    and each coefficient's equivalent derivative is C_x + C_α̇̂ ∂α̇̂/∂x. The thrust's normal
-    component is left out (T/(mV) is about 1 % of the Z C_Lα beside it, 0.2 % of Cm_α).
+    and each coefficient's equivalent derivative is C_x + C_α̇̂ ∂α̇̂/∂x. The thrust term is about
+    1 % of Z C_Lα on the shipped RPV flights and moves their Cm_α reference by 0.1 %.
 
     ``derivatives``: the ``truth/derivatives`` series; ``index`` (N,) its rows at the samples;
-    ``airspeed`` (N,) m/s; ``density`` (N,) kg/m³; ``pairs``: (coefficient, input) with the input
-    in :data:`QUASI_STEADY_INPUTS`, or of a coefficient without an α̇ term (CY, Cl, Cn: its
-    reference is the recorded column). Returns derivative key → (N,).
+    ``airspeed`` (N,) m/s; ``density`` (N,) kg/m³; ``alpha`` (N,) rad and ``thrust`` (N, 3) N,
+    body FRD, at the samples (None: no thrust term); ``pairs``: (coefficient, input) with the
+    input in :data:`QUASI_STEADY_INPUTS`, or of a coefficient without an α̇ term (CY, Cl, Cn:
+    its reference is the recorded column). Returns derivative key → (N,).
 
     Raises:
         ValueError: an input outside :data:`QUASI_STEADY_INPUTS` of a coefficient with an α̇
-            term (that term's elimination needs the thrust).
+            term (the thrust and the airspeed's own equation would enter), or ``thrust``
+            without ``alpha``.
     """
     def d(row: str, col: str) -> np.ndarray:
         return derivatives.get(row, col)[index]
 
+    if thrust is not None and alpha is None:
+        raise ValueError('the thrust term needs alpha')
     z = density * airspeed * vehicle.wing_area / (2.0 * vehicle.mass)     # (N,) 1/s
     k = vehicle.chord / (2.0 * airspeed)                                  # (N,) s
     denominator = 1.0 + z * k * d('CL', ALPHA_DOT)
+    thrust_slope = (np.zeros_like(z) if thrust is None or alpha is None else
+                    (thrust[:, 0] * np.cos(alpha) + thrust[:, 2] * np.sin(alpha))
+                    / (vehicle.mass * airspeed))                          # (N,) 1/s
     out = {}
     for coefficient, name in pairs:
         if not np.any(d(coefficient, ALPHA_DOT)):
@@ -186,10 +199,32 @@ def quasi_steady_derivatives(derivatives: TruthSeries, index: np.ndarray, airspe
             raise ValueError(f'no quasi-steady reference for d{coefficient}/d{name} (inputs: '
                              f'{", ".join(QUASI_STEADY_INPUTS)})')
         direct = 1.0 if name == 'q_hat' else 0.0
-        d_alpha_dot = (direct - z * k * d('CL', name)) / denominator
+        d_alpha_dot = (direct - z * k * d('CL', name)
+                       - (k * thrust_slope if name == 'alpha' else 0.0)) / denominator
         out[key(coefficient, name)] = (d(coefficient, name)
                                        + d(coefficient, ALPHA_DOT) * d_alpha_dot)
     return out
+
+
+def _thrust(path: Path, stamps: np.ndarray) -> Optional[np.ndarray]:
+    """The bag's ``thrust`` force (N, 3) N, body FRD, at ``stamps`` (s); None without the topic.
+
+    The recorded stream carries the recorder's thrust noise (0.3 N on the noisy RPV flights,
+    about 2 % of cruise thrust): about 2e-5 of the Cm_α reference, far below every figure's
+    error. Messages the sampler would reject are skipped.
+    """
+    t, force = [], []
+    for _, log_time, msg in read_messages(path, topics=['thrust']):
+        try:
+            record = parse('thrust', msg)
+        except InvalidMessage:
+            continue
+        t.append(log_time * 1e-9)
+        force.append(record.values[:3])
+    if len(t) < 2:
+        return None
+    times, values = np.asarray(t), np.asarray(force)
+    return np.stack([np.interp(stamps, times, values[:, i]) for i in range(3)], axis=1)
 
 
 def _altitude(path: Path, stamps: np.ndarray) -> np.ndarray:
@@ -230,7 +265,10 @@ def load_flight(path: 'str | Path', vehicle: Vehicle, sampler: SamplerConfig = S
         airspeed = inputs.get('airspeed')[index['truth/inputs']]
         density = np.asarray(vehicle.density(_altitude(path, samples.stamps)), dtype=float)
         density = np.broadcast_to(density, airspeed.shape)
-        reference = quasi_steady_derivatives(derivatives, j, airspeed, density, vehicle, pairs)
+        reference = quasi_steady_derivatives(
+            derivatives, j, airspeed, density, vehicle, pairs,
+            alpha=inputs.get('alpha')[index['truth/inputs']],
+            thrust=_thrust(path, samples.stamps))
     return Flight(name or path.name, samples, true_inputs, true_coefficients, tuple(pairs),
                   reference, recorded)
 

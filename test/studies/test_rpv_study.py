@@ -21,6 +21,14 @@ from aero_sysid.errors import ConfigError
 from aero_sysid.identification.baselines import OlsModel
 from aero_sysid.identification.uncertainty import NoiseModel
 from aero_sysid.sim.aerodynamics import COEFFICIENT_NAMES, INPUT_NAMES, RpvAerodynamics
+from aero_sysid.sim.aircraft import (
+    Aircraft,
+    ANGULAR_VELOCITY,
+    CONTROL_POSITION,
+    QUATERNION,
+    STATE_SIZE,
+    VELOCITY,
+)
 from aero_sysid.studies.rpv_study import (
     ASSESSED,
     evaluate,
@@ -93,6 +101,56 @@ def test_quasi_steady_reference_matches_the_hand_formula_at_trim(vehicle):
     with pytest.raises(ValueError, match='no quasi-steady reference for dCm/dthrottle'):
         quasi_steady_derivatives(truth, np.zeros(1, dtype=int), np.array([airspeed]),
                                  np.array([density]), vehicle, [('Cm', 'throttle')])
+
+
+def _simulator_coefficients(aircraft, alpha, q_hat, elevator, throttle, airspeed, gamma):
+    """The simulator's loads (α̇̂ solved by its own equations), wings level at flight path gamma."""
+    x = np.zeros(STATE_SIZE)
+    x[2] = -150.0
+    x[VELOCITY] = airspeed * np.array([math.cos(alpha), 0.0, math.sin(alpha)])
+    theta = gamma + alpha
+    x[QUATERNION] = [0.0, math.sin(theta / 2), 0.0, math.cos(theta / 2)]
+    x[ANGULAR_VELOCITY] = [0.0, q_hat * 2 * airspeed / aircraft.vehicle.chord, 0.0]
+    x[CONTROL_POSITION] = [elevator, 0.0, 0.0, throttle]
+    _, loads = aircraft.evaluate(x, x[CONTROL_POSITION])
+    return loads
+
+
+@pytest.mark.parametrize('throttle', [0.0, 0.5, 1.0])
+def test_quasi_steady_reference_is_the_simulators_own_sensitivity(vehicle, throttle):
+    """Central differences of the simulator's equations (α̇̂ solved inside them) give the reference.
+
+    Each input is moved with airspeed, flight-path angle and the others held, the attitude
+    following α; rel 1e-7 is the differences' rounding (1e-16 / h, h = 1e-6) with margin. The
+    thrust's normal component is part of it: without it the reference Cm_α is 0.17 % off at
+    half throttle.
+    """
+    aircraft = Aircraft(vehicle)
+    base = dict(alpha=math.radians(3.0), q_hat=0.004, elevator=-0.02, throttle=throttle,
+                airspeed=23.0, gamma=math.radians(2.0))
+    loads = _simulator_coefficients(aircraft, **base)
+    h = 1e-6
+    expected = {}
+    for c, name in ASSESSED:
+        up = _simulator_coefficients(aircraft, **{**base, name: base[name] + h})
+        down = _simulator_coefficients(aircraft, **{**base, name: base[name] - h})
+        j = COEFFICIENT_NAMES.index(c)
+        expected[key(c, name)] = (up.coefficients[j] - down.coefficients[j]) / (2 * h)
+    truth = TruthSeries(np.zeros(1), aircraft.aero.jacobian(np.array(loads.inputs))[None],
+                        COEFFICIENT_NAMES, INPUT_NAMES)
+    density = np.array([float(vehicle.density(150.0))])
+
+    def reference(thrust):
+        return quasi_steady_derivatives(truth, np.zeros(1, dtype=int), np.array([23.0]),
+                                        density, vehicle, ASSESSED,
+                                        alpha=np.array([base['alpha']]), thrust=thrust)
+    got = reference(np.array([[loads.thrust, 0.0, 0.0]]))
+    for k, value in expected.items():
+        assert got[k][0] == pytest.approx(value, rel=1e-7), k
+    # Without the thrust term: exact at idle, and off by far more than the tolerance with power
+    # (measured 0.17 % at half throttle, 0.34 % at full).
+    off = abs(reference(None)['Cm_alpha'][0] / expected['Cm_alpha'] - 1)
+    assert off < 1e-7 if throttle == 0.0 else off > 1e-3
 
 
 def test_ols_on_noise_free_data_identifies_the_quasi_steady_reference(bags, vehicle):
