@@ -206,34 +206,31 @@ def quasi_steady_derivatives(derivatives: TruthSeries, index: np.ndarray, airspe
     return out
 
 
-def _thrust(path: Path, stamps: np.ndarray) -> Optional[np.ndarray]:
-    """The bag's ``thrust`` force (N, 3) N, body FRD, at ``stamps`` (s); None without the topic.
+def _altitude_and_thrust(path: Path,
+                         stamps: np.ndarray) -> tuple[np.ndarray, Optional[np.ndarray]]:
+    """Odometry altitude (N,) m MSL and the ``thrust`` force (N, 3) N, body FRD, at ``stamps``.
 
-    The recorded stream carries the recorder's thrust noise (0.3 N on the noisy RPV flights,
-    about 2 % of cruise thrust): about 2e-5 of the Cm_α reference, far below every figure's
-    error. Messages the sampler would reject are skipped.
+    One pass over both topics; the thrust is None without the topic. The recorded thrust carries
+    the recorder's noise (0.3 N on the noisy RPV flights, about 2 % of cruise thrust): about
+    2e-5 of the Cm_α reference, far below every figure's error. Messages the sampler would
+    reject are skipped.
     """
-    t, force = [], []
-    for _, log_time, msg in read_messages(path, topics=['thrust']):
+    times: dict[str, list[float]] = {'odom': [], 'thrust': []}
+    values: dict[str, list[np.ndarray]] = {'odom': [], 'thrust': []}
+    for topic, log_time, msg in read_messages(path, topics=list(times), require=['odom']):
         try:
-            record = parse('thrust', msg)
+            record = parse(topic, msg)
         except InvalidMessage:
             continue
-        t.append(log_time * 1e-9)
-        force.append(record.values[:3])
-    if len(t) < 2:
-        return None
-    times, values = np.asarray(t), np.asarray(force)
-    return np.stack([np.interp(stamps, times, values[:, i]) for i in range(3)], axis=1)
+        times[topic].append(log_time * 1e-9)
+        values[topic].append(record.values[:1] if topic == 'odom' else record.values[:3])
 
-
-def _altitude(path: Path, stamps: np.ndarray) -> np.ndarray:
-    """Odometry altitude (m above mean sea level) interpolated at ``stamps`` (s)."""
-    t, z = [], []
-    for _, log_time, msg in read_messages(path, topics=['odom'], require=['odom']):
-        t.append(log_time * 1e-9)
-        z.append(msg.pose.pose.position.z)
-    return np.interp(stamps, t, z)
+    def at(topic: str) -> np.ndarray:
+        v = np.asarray(values[topic])
+        return np.stack([np.interp(stamps, times[topic], v[:, i]) for i in range(v.shape[1])],
+                        axis=1)
+    thrust = at('thrust') if len(times['thrust']) >= 2 else None
+    return at('odom')[:, 0], thrust
 
 
 def load_flight(path: 'str | Path', vehicle: Vehicle, sampler: SamplerConfig = SAMPLER, *,
@@ -263,12 +260,12 @@ def load_flight(path: 'str | Path', vehicle: Vehicle, sampler: SamplerConfig = S
         reference = dict(recorded)
     else:
         airspeed = inputs.get('airspeed')[index['truth/inputs']]
-        density = np.asarray(vehicle.density(_altitude(path, samples.stamps)), dtype=float)
+        altitude, thrust = _altitude_and_thrust(path, samples.stamps)
+        density = np.asarray(vehicle.density(altitude), dtype=float)
         density = np.broadcast_to(density, airspeed.shape)
         reference = quasi_steady_derivatives(
             derivatives, j, airspeed, density, vehicle, pairs,
-            alpha=inputs.get('alpha')[index['truth/inputs']],
-            thrust=_thrust(path, samples.stamps))
+            alpha=inputs.get('alpha')[index['truth/inputs']], thrust=thrust)
     return Flight(name or path.name, samples, true_inputs, true_coefficients, tuple(pairs),
                   reference, recorded)
 

@@ -103,7 +103,7 @@ def test_quasi_steady_reference_matches_the_hand_formula_at_trim(vehicle):
                                  np.array([density]), vehicle, [('Cm', 'throttle')])
 
 
-def _simulator_coefficients(aircraft, alpha, q_hat, elevator, throttle, airspeed, gamma):
+def _simulator_loads(aircraft, alpha, q_hat, elevator, throttle, airspeed, gamma):
     """The simulator's loads (α̇̂ solved by its own equations), wings level at flight path gamma."""
     x = np.zeros(STATE_SIZE)
     x[2] = -150.0
@@ -128,12 +128,12 @@ def test_quasi_steady_reference_is_the_simulators_own_sensitivity(vehicle, throt
     aircraft = Aircraft(vehicle)
     base = dict(alpha=math.radians(3.0), q_hat=0.004, elevator=-0.02, throttle=throttle,
                 airspeed=23.0, gamma=math.radians(2.0))
-    loads = _simulator_coefficients(aircraft, **base)
+    loads = _simulator_loads(aircraft, **base)
     h = 1e-6
     expected = {}
     for c, name in ASSESSED:
-        up = _simulator_coefficients(aircraft, **{**base, name: base[name] + h})
-        down = _simulator_coefficients(aircraft, **{**base, name: base[name] - h})
+        up = _simulator_loads(aircraft, **{**base, name: base[name] + h})
+        down = _simulator_loads(aircraft, **{**base, name: base[name] - h})
         j = COEFFICIENT_NAMES.index(c)
         expected[key(c, name)] = (up.coefficients[j] - down.coefficients[j]) / (2 * h)
     truth = TruthSeries(np.zeros(1), aircraft.aero.jacobian(np.array(loads.inputs))[None],
