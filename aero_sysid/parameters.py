@@ -217,6 +217,10 @@ def sampler_specs(defaults: SamplerConfig = SamplerConfig()) -> tuple[ParameterS
         ParameterSpec('sampler.smoothing_s', d.smoothing_s,
                       'zero-phase smoothing of the inputs and coefficients over this span, s '
                       '(offline commands; 0 = none)', minimum=0.0, read_only=True),
+        ParameterSpec('sampler.roll_gust', d.roll_gust,
+                      "predict the unmeasured roll gust's bias of the p_hat slopes from the "
+                      'measured vertical wind (offline commands, default true; false for air '
+                      'without rotational gusts)', read_only=True),
         ParameterSpec('sampler.max_gap', d.max_gap,
                       'largest gap between a sample and the records interpolated onto it, s',
                       minimum=0.0),

@@ -21,6 +21,7 @@
     sampler:              # the model's names (every node that samples or estimates)
       inputs: [alpha, q_hat, airspeed, elevator, throttle]
       coefficients: [CL, CD, Cm]
+      roll_gust: false    # the package's simulator flies no rotational gusts (real air does)
     training:             # trainer node and `aero-sysid fit`
       hidden: [32, 32]
       ensemble: 3

@@ -55,3 +55,18 @@ def fitted_model(input_names: Sequence[str], output_names: Sequence[str], x: np.
                          Envelope.from_inputs(x, input_names), version)
     state = {k: rng.normal(scale=0.5, size=shape) for k, shape in config.state_shapes().items()}
     return AeroModel(config, state)
+
+
+def linear_model(slopes: np.ndarray, intercept: np.ndarray, x: np.ndarray,
+                  names: tuple = (INPUTS, OUTPUTS)) -> AeroModel:
+    """A one-member model that is exactly C = intercept + slopes·x (identity scalers)."""
+    n_out, n_in = slopes.shape
+    config = ModelConfig(names[0], names[1], (4,), 'tanh', True, 1,
+                         Standardiser(np.zeros(n_in), np.ones(n_in)),
+                         Standardiser(np.zeros(n_out), np.ones(n_out)),
+                         Envelope.from_inputs(x, names[0]))
+    state = {k: np.zeros(shape) for k, shape in config.state_shapes().items()}
+    state['weights.0'] = np.ones(state['weights.0'].shape)
+    state['biases.1'] = intercept[None]
+    state['linear'] = slopes[None]
+    return AeroModel(config, state)

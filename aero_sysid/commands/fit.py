@@ -24,7 +24,11 @@ from aero_sysid.estimation.estimator import derivative_verdicts
 from aero_sysid.identification.checkpoint import check_model_output, save_model
 from aero_sysid.identification.training import fit_model, TrainingConfig
 from aero_sysid.identification.training_parameters import training_config_from, TRAINING_SPECS
-from aero_sysid.identification.uncertainty import slope_disagreements, with_uncertainty
+from aero_sysid.identification.uncertainty import (
+    NoiseModel,
+    slope_disagreements,
+    with_uncertainty,
+)
 from aero_sysid.messages.topics import add_topic_arguments, topic_names
 from aero_sysid.parameters import node_values
 from aero_sysid.sampling.samples import AXES, MODEL_INPUTS, SampleSet
@@ -98,6 +102,9 @@ def run(args: argparse.Namespace) -> int:
         model = with_uncertainty(model, samples)
     except ValueError as exc:
         print(f'aero-sysid fit: no uncertainty model ({exc}); estimates will carry σ = NaN')
+    noise = NoiseModel.from_model(model)
+    if noise is not None and noise.roll_gust_note():
+        print(f'aero-sysid fit: {noise.roll_gust_note()}')
     # Recorded for replay and the estimator, which warn when their vehicle differs; save_model
     # refuses (writes nothing) a model that would not load.
     save_model(model.with_metadata(vehicle=vehicle.to_parameters()), args.model)

@@ -6,7 +6,9 @@ the header stamps; the mass topic, which has none, from its log times); then the
 model input: spread, range, frequency band, variance inflation, the correlation between inputs,
 the condition number of the regressors and which inputs' derivatives the flight can separate
 (:mod:`aero_sysid.sampling.quality`). With an ``air_velocity`` topic, also how large the air's
-own rotation is beside the body rates the inputs hold (:func:`gust_rotation`). With ``--out
+own rotation is beside the body rates the inputs hold (:func:`gust_rotation`) and, with p̂
+among the inputs, how much of the p̂ slopes the roll gust it predicts would hide
+(:func:`~aero_sysid.identification.uncertainty.roll_gust_attenuation`). With ``--out
 DIR``: ``DIR/quality.json`` (the same numbers) and ``DIR/states.png`` (the inputs and
 coefficients against time), written atomically.
 """
@@ -32,6 +34,7 @@ from aero_sysid.commands.samples import (
     propulsion_note,
 )
 from aero_sysid.errors import BagError, ConfigError
+from aero_sysid.identification.uncertainty import roll_gust_attenuation, roll_gust_note
 from aero_sysid.messages.bagio import bag_topics
 from aero_sysid.messages.records import KINDS, NS_PER_S
 from aero_sysid.messages.topics import state_topics, topic_names, TopicNames
@@ -172,13 +175,21 @@ def run(args: argparse.Namespace) -> int:
               'rates in sampler.inputs (docs/interface.md)')
     elif 'air_velocity' in kind_of.values():
         print(f"aero-sysid inspect: the air's own rotation: {why}")
+    try:
+        share, sigma_w = roll_gust_attenuation(samples)
+    except ValueError as exc:        # least squares cannot fit these samples: nothing to say
+        share, sigma_w = 0.0, 0.0
+        print(f'aero-sysid inspect: no roll-gust prediction ({exc})')
+    if share > 0.0:
+        print(f'aero-sysid inspect: {roll_gust_note(share, sigma_w)}')
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
         report = {'bag': str(args.bag), 'span_s': [start_ns / NS_PER_S, end_ns / NS_PER_S],
                   'topics': streams, 'samples': len(samples), 'rejected': counters,
                   'sampler': settings.describe(), 'excitation': _excitation_json(e),
                   'gust_rotation': {g: _finite(v) for g, v in gusts.items()},
-                  'gust_rotation_note': why}
+                  'gust_rotation_note': why, 'roll_gust_share': share,
+                  'vertical_gust_std': sigma_w}
         atomic_write_text(args.out / 'quality.json', json.dumps(report, indent=1) + '\n')
         _figure(samples, start_ns, args.out / 'states.png')
         print(f'aero-sysid inspect: wrote {args.out / "quality.json"} and '

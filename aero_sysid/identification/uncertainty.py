@@ -28,6 +28,16 @@ Two parts, added as variances:
   trade one slope for another), or that it is nonlinear (then OLS is the one that is wrong,
   and the σ is conservative). Measured on JSBSim's pa28 fitted on a calm-air card: network
   CL_α 0.28 against a truth of 5.9, σ 0.2 without this term, 2.9 with it (flagged).
+- The roll gust (derivatives only): the damping acts on the rate relative to the air, and the
+  gyro's p̂ includes the airframe's response to the roll gust p̂_g, which no input measures
+  (:mod:`~aero_sysid.sampling.gusts`). Least squares then estimates β̂ = (I − γ Σ⁻¹ e_p e_pᵀ) β
+  for every coefficient's slopes β (Σ = X̃ᵀX̃/N, e_p the p̂ column, γ = cov(p̂, p̂_g) predicted
+  from the measured vertical gust): the p̂ slope shrinks by f = γ (Σ⁻¹)_pp and the slopes
+  correlated with p̂ move with it. By Sherman–Morrison the bias is
+  β̂ − β = −γ Σ⁻¹ e_p β̂_p / (1 − f); γ depends on the true Cl_p̂, so f is solved from β̂
+  (:func:`_roll_gust_bias`; at most :data:`MAX_ROLL_GUST_SHARE`, which leaves σ = 9 |β̂| on a
+  p̂ slope the gust hides entirely), and |bias| is added as one more standard deviation.
+  Samples without a measured wind (no ``air_velocity``) or in calm air give 0.
 
 The noise model is computed once from the training samples (:func:`with_uncertainty`) and kept
 in the model's metadata under :data:`METADATA_KEY`, so it travels in the checkpoint (inside the
@@ -48,6 +58,7 @@ from aero_sysid.identification.forward_mode import (
     stack_members,
 )
 from aero_sysid.identification.model import AeroModel
+from aero_sysid.sampling.gusts import roll_gust_covariance, vertical_gust_variance
 from aero_sysid.sampling.samples import SampleSet
 
 METADATA_KEY = 'uncertainty'
@@ -62,7 +73,10 @@ class NoiseModel:
     ``residual_std`` (n_out,): the training residuals' standard deviation; ``slope_bias``
     (n_out, n_in): the errors-in-variables bias b of each slope; ``n_samples``;
     ``disagreement`` (n_out, n_in): the model-disagreement term of each slope (0 where the
-    network and OLS agree; all 0 in a noise model written before the term existed).
+    network and OLS agree; all 0 in a noise model written before the term existed);
+    ``roll_gust`` (n_out, n_in): the roll gust's bias of each slope (None: none measured);
+    ``roll_gust_share``: f, the predicted attenuation of the p̂ slopes; ``vertical_gust_std``:
+    σ_w (m/s) of the training samples' measured vertical wind.
     """
 
     covariance: np.ndarray
@@ -70,13 +84,20 @@ class NoiseModel:
     slope_bias: np.ndarray
     n_samples: int
     disagreement: np.ndarray
+    roll_gust: Optional[np.ndarray] = None
+    roll_gust_share: float = 0.0
+    vertical_gust_std: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able form (stored in the model's metadata)."""
-        return {'covariance': self.covariance.tolist(),
-                'residual_std': self.residual_std.tolist(),
-                'slope_bias': self.slope_bias.tolist(), 'n_samples': self.n_samples,
-                'disagreement': self.disagreement.tolist()}
+        out = {'covariance': self.covariance.tolist(),
+               'residual_std': self.residual_std.tolist(),
+               'slope_bias': self.slope_bias.tolist(), 'n_samples': self.n_samples,
+               'disagreement': self.disagreement.tolist()}
+        if self.roll_gust is not None:
+            out.update(roll_gust=self.roll_gust.tolist(), roll_gust_share=self.roll_gust_share,
+                       vertical_gust_std=self.vertical_gust_std)
+        return out
 
     @classmethod
     def from_model(cls, model: AeroModel) -> Optional['NoiseModel']:
@@ -91,17 +112,27 @@ class NoiseModel:
             bias = np.asarray(d['slope_bias'], dtype=float)
             count = int(d['n_samples'])
             gap = np.asarray(d.get('disagreement', np.zeros((n_out, n_in))), dtype=float)
+            gust = (None if 'roll_gust' not in d
+                    else np.asarray(d['roll_gust'], dtype=float))
+            share = float(d.get('roll_gust_share', 0.0))
+            sigma_w = float(d.get('vertical_gust_std', 0.0))
         except (KeyError, TypeError, ValueError):
             return None
         if (cov.shape != (n_out, n_in + 1, n_in + 1) or std.shape != (n_out,)
-                or bias.shape != (n_out, n_in) or gap.shape != (n_out, n_in)):
+                or bias.shape != (n_out, n_in) or gap.shape != (n_out, n_in)
+                or (gust is not None and gust.shape != (n_out, n_in))):
             return None
-        return cls(cov, std, bias, count, gap)
+        return cls(cov, std, bias, count, gap, gust, share, sigma_w)
+
+    def roll_gust_note(self) -> str:
+        """One line on the roll gust's predicted attenuation of the p̂ slopes ('' for none)."""
+        return roll_gust_note(self.roll_gust_share, self.vertical_gust_std)
 
     def derivative_variance(self) -> np.ndarray:
-        """The floor's variance of every derivative (n_out, n_in): Cramér–Rao, bias², gap²."""
+        """The floor's variance of every derivative (n_out, n_in): Cramér–Rao and the biases²."""
+        gust = 0.0 if self.roll_gust is None else self.roll_gust ** 2
         return (np.diagonal(self.covariance, axis1=1, axis2=2)[:, 1:] + self.slope_bias ** 2
-                + self.disagreement ** 2)
+                + self.disagreement ** 2 + gust)
 
 
 # A network slope "disagrees" with least squares when its flight mean differs from the OLS slope
@@ -112,6 +143,18 @@ class NoiseModel:
 # stall flights 47-550 % (OLS is the one that is wrong there).
 Z_DISAGREE = 3.0
 REL_DISAGREE = 0.25
+# The largest roll-gust attenuation f the bias term solves for: at f → 1 the gust hides the
+# p̂ slope entirely (predicted 1.25 for JSBSim's c310, whose OLS Cl_p̂ is 99 % low), and the
+# σ it leaves, f / (1 − f) = 9 times the estimate, marks the slope not identifiable.
+MAX_ROLL_GUST_SHARE = 0.9
+# The predicted gust's consistency with the flight: its share of p̂ must stay near or below
+# all of p̂⊥ (the airframe's response to the gust is a part of p̂), f ≲ 1, even at the least
+# damping the estimate allows (|β̂|: the smallest share). Above this the measured roll rate
+# varies far less than the predicted gust would make it, and the term is dropped. Measured:
+# σ_p predicted from the measured σ_w at 0.86-0.92 of JSBSim's, and the roll mode's share
+# within 0.1 (docs/results.md), so 1.5 leaves a 50 % margin; JSBSim's pa28, whose tables
+# ignore the roll gust, gives 16.
+MAX_ROLL_GUST_EXCESS = 1.5
 
 
 def _slope_check(model: AeroModel,
@@ -157,7 +200,92 @@ def noise_model(model: AeroModel, samples: SampleSet) -> NoiseModel:
     spread = centred.T @ centred / len(s)                                 # X̃ᵀX̃/N
     bias = -np.linalg.solve(spread, s.noise_variance()[:, None] * slopes.T).T
     gap = np.where(disagree, np.abs(mean - slopes), 0.0)
-    return NoiseModel(fit.covariance, fit.residual_std, bias, len(s), gap)
+    gust, share, sigma_w = _roll_gust_bias(s, slopes, spread)
+    return NoiseModel(fit.covariance, fit.residual_std, bias, len(s), gap, gust, share, sigma_w)
+
+
+def roll_gust_note(share: float, sigma_w: float) -> str:
+    """One line on a predicted roll-gust attenuation ``share`` of the p̂ slopes ('' for none)."""
+    if not share > 0.0:
+        return ''
+    hidden = f'at least {share:.0%}' if share >= MAX_ROLL_GUST_SHARE else f'{share:.0%}'
+    return (f'the measured vertical gust (σ_w {sigma_w:.2g} m/s) predicts a roll gust the gyro '
+            f'cannot see, which hides {hidden} of the p_hat slopes (least squares on this '
+            'flight comes out that much too small; their σ carries the bias)')
+
+
+def roll_gust_attenuation(samples: SampleSet) -> tuple[float, float]:
+    """The predicted roll-gust attenuation f of the p̂ slopes of least squares on ``samples``, σ_w.
+
+    (0, 0) where the samples carry no roll-gust exposure, p̂ or Cl (see the module docstring).
+
+    Raises:
+        ValueError: as :meth:`OlsModel.fit`.
+    """
+    if (samples.roll_gust is None or 'p_hat' not in samples.input_names
+            or 'Cl' not in samples.coefficient_names):
+        return 0.0, 0.0
+    s = samples.subset(np.isfinite(samples.inputs).all(axis=1)
+                       & np.isfinite(samples.coefficients).all(axis=1))
+    centred = s.inputs - s.inputs.mean(axis=0)
+    _, share, sigma_w = _roll_gust_bias(s, OlsModel.fit(s).theta[:, 1:],
+                                        centred.T @ centred / len(s))
+    return share, sigma_w
+
+
+def _runs(stamps: np.ndarray) -> np.ndarray:
+    """(N,) run labels: a new run where the stamps step back or by more than a second (joins)."""
+    step = np.diff(stamps)
+    return np.concatenate([[0], np.cumsum((step <= 0.0) | (step > 1.0))])
+
+
+def _roll_gust_bias(s: SampleSet, slopes: np.ndarray,
+                    spread: np.ndarray) -> tuple[Optional[np.ndarray], float, float]:
+    """The roll gust's slope bias (n_out, n_in), its share f and σ_w (see the module docstring).
+
+    ``slopes`` (n_out, n_in): OLS's on ``s``; ``spread``: X̃ᵀX̃/N. (None, 0, 0) where ``s``
+    carries no exposure, p̂ is not an input or Cl not a coefficient.
+
+    f solves f = γ(|β̂_p| / (1 − f)) (Σ⁻¹)_pp: the attenuation the true damping |β̂_p| / (1 − f)
+    implies. Where the predicted gust is larger than the p̂ it could hide in, that has two
+    roots (a weakly damped airframe the gust barely moves, or a well damped one it moves a lot,
+    whose slope it hid): the data cannot tell them apart, and the σ takes the larger. Where
+    even |β̂| implies f > :data:`MAX_ROLL_GUST_EXCESS` the flight contradicts the prediction
+    (its roll rate does not move with the gust) and the bias is 0.
+    """
+    exposure = s.roll_gust
+    if exposure is None or 'p_hat' not in s.input_names or 'Cl' not in s.coefficient_names:
+        return None, 0.0, 0.0
+    p, roll = s.input_names.index('p_hat'), s.coefficient_names.index('Cl')
+    u = np.linalg.solve(spread, np.eye(len(spread))[p])                  # Σ⁻¹ e_p
+    var_w = vertical_gust_variance(exposure, _runs(s.stamps))
+    if var_w <= 0.0:                          # no wind measured, or a constant one
+        return np.zeros_like(slopes), 0.0, 0.0
+    estimate = abs(float(slopes[roll, p]))
+
+    def excess(share: float) -> float:        # predicted minus assumed attenuation
+        damping = estimate / (1.0 - share)
+        return roll_gust_covariance(exposure, damping, var_w) * float(u[p]) - share
+
+    if excess(0.0) > MAX_ROLL_GUST_EXCESS:    # the data contradict the predicted gust
+        return np.zeros_like(slopes), 0.0, math.sqrt(var_w)
+    grid = np.linspace(0.0, MAX_ROLL_GUST_SHARE, 91)
+    # f → 1 (an infinitely damped airframe follows all of the gust, k → 1) closes the grid.
+    limit = roll_gust_covariance(exposure, math.inf, var_w) * float(u[p]) - 1.0
+    above = np.append([excess(f) for f in grid], limit) > 0.0
+    changes = np.flatnonzero(above[1:] != above[:-1])
+    if not len(changes) or changes[-1] == len(grid) - 1:      # a root at or above the cap
+        share = MAX_ROLL_GUST_SHARE
+    else:                                     # the largest root: bisect its grid interval
+        i = int(changes[-1])
+        lo, hi = float(grid[i]), float(grid[i + 1])
+        while hi - lo > 1e-9:
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if (excess(mid) > 0.0) == above[i] else (lo, mid)
+        share = lo
+    gamma = share / float(u[p])
+    return (np.abs(gamma * np.outer(slopes[:, p], u) / (1.0 - share)), share,
+            math.sqrt(var_w))
 
 
 def with_uncertainty(model: AeroModel, samples: SampleSet) -> AeroModel:

@@ -22,8 +22,18 @@ changes too). Its rotation follows the MIL-F-8785C / MIL-HDBK-1797 forms, with E
 q − q_g and r − r_g. The sampler offers them as separate inputs, ``q_gust_hat`` = q_g c̄/(2V)
 and ``r_gust_hat`` = r_g b/(2V), beside q̂ and r̂, so the fit learns their coefficients from the
 data instead of assuming a model of the airframe (for a damping term fed the air-relative rate,
-C_{q_gust} = −C_q; for one fed the inertial rate, 0). The roll gust p_g (the spanwise gradient
-of w_g) is not observable from one air-data point and has no input.
+C_{q_gust} = −C_q; for one fed the inertial rate, 0).
+
+The roll gust p_g (the spanwise gradient of w_g) is not observable from one air-data point and
+has no input. Its size is predictable from the measured vertical gust: the Dryden forms of
+MIL-HDBK-1797 (Yeager, NASA CR-206937; the ones JSBSim flies) give p_g as a first-order process
+of standard deviation σ_p = 1.9 σ_w / √(L_w b) and break 2.6 V / √(L_w b), with the
+MIL-F-8785C scale length L_w of the altitude. The airframe's roll follows a share
+k = a / (a + c) of it (first-order roll mode a = |L_p|, gust break c), so the gyro's p̂ carries
+cov(p̂, p̂_g) = k var(p̂_g), and least squares on p̂ = p̂_a + p̂_g attenuates Cl_p̂ by
+f = cov(p̂⊥, p̂_g) / var(p̂⊥). :func:`roll_gust_exposure` holds the per-sample factors,
+:func:`roll_gust_covariance` the covariance they give; the uncertainty model turns it into the
+slopes' bias (:mod:`~aero_sysid.identification.uncertainty`).
 """
 
 import math
@@ -32,10 +42,88 @@ from typing import Optional
 import numpy as np
 
 from aero_sysid.messages.records import NS_PER_S
+from aero_sysid.sampling.vehicle import Vehicle
 
 # MIL-F-8785C rotational-gust time constants, × b / V (s per (m / (m/s))).
 PITCH_LAG = 4.0 / math.pi
 YAW_LAG = 3.0 / math.pi
+# MIL-HDBK-1797 Dryden roll gust: σ_p = ROLL_STD σ_w / √(L_w b) (rad/s per m/s × m),
+# first-order break ROLL_BREAK V / √(L_w b) (rad/s).
+ROLL_STD = 1.9
+ROLL_BREAK = 2.6
+FT = 0.3048
+# Columns of a roll-gust exposure (see roll_gust_exposure).
+EXPOSURE_COLUMNS = ('vertical_wind', 'roll_gust_scale', 'roll_damping_gain', 'roll_gust_break')
+
+
+def vertical_scale_length(altitude: np.ndarray) -> np.ndarray:
+    """MIL-F-8785C vertical turbulence scale L_w (m) at ``altitude`` (m above the ground).
+
+    L_w = h below 1000 ft (at least 10 ft), 1750 ft above 2000 ft, linear between.
+    """
+    h = np.asarray(altitude, dtype=float) / FT
+    low = np.maximum(h, 10.0)
+    mid = 1000.0 + (h - 1000.0) * 0.75
+    return np.where(h < 1000.0, low, np.where(h < 2000.0, mid, 1750.0)) * FT
+
+
+def roll_gust_exposure(vertical_wind: np.ndarray, airspeed: np.ndarray,
+                       dynamic_pressure: np.ndarray, altitude: np.ndarray,
+                       vehicle: Vehicle) -> np.ndarray:
+    """(M, 4) per-sample roll-gust factors, columns :data:`EXPOSURE_COLUMNS`.
+
+    ``vertical_wind`` w_g (m/s, body FRD z; NaN where not measured), ``airspeed`` V (m/s),
+    ``dynamic_pressure`` q̄ (Pa), ``altitude`` (m; the contract's altitude MSL stands for the
+    height above the ground, which it does not carry: above 610 m L_w is the same anyway).
+    Columns: w_g; var(p̂_g) / σ_w² = (ROLL_STD b / (2V))² / (L_w b) (s²/m²); the roll damping
+    per unit Cl_p̂, q̄ S b² / (2V I'_xx) (1/s, I'_xx = (I_xx I_zz − I_xz²) / I_zz, the roll
+    inertia with the product of inertia's coupling); the gust's break ROLL_BREAK V / √(L_w b)
+    (1/s).
+    """
+    v = np.asarray(airspeed, dtype=float)
+    b = vehicle.span
+    scale = vertical_scale_length(altitude)
+    inertia = (vehicle.ixx * vehicle.izz - vehicle.ixz ** 2) / vehicle.izz
+    return np.column_stack([
+        np.asarray(vertical_wind, dtype=float),
+        (ROLL_STD * b / (2.0 * v)) ** 2 / (scale * b),
+        np.asarray(dynamic_pressure, dtype=float) * vehicle.wing_area * b ** 2
+        / (2.0 * v * inertia),
+        ROLL_BREAK * v / np.sqrt(scale * b)])
+
+
+def vertical_gust_variance(exposure: np.ndarray, runs: np.ndarray) -> float:
+    """σ_w² (m²/s²) of samples with roll-gust ``exposure`` (N, 4): the vertical wind's variance.
+
+    About its mean in each run (``runs`` (N,) labels: joined flights have their own means),
+    over the samples where it was measured; 0 with fewer than two.
+    """
+    have = np.isfinite(exposure).all(axis=1)
+    if have.sum() < 2:
+        return 0.0
+    wind, labels = exposure[have, 0], runs[have]
+    centred = wind.copy()
+    for label in np.unique(labels):
+        at = labels == label
+        centred[at] -= wind[at].mean()
+    return float(np.mean(centred ** 2))
+
+
+def roll_gust_covariance(exposure: np.ndarray, cl_p_hat: float, variance: float) -> float:
+    """cov(p̂, p̂_g) of samples with roll-gust ``exposure`` (N, 4).
+
+    ``cl_p_hat``: the roll damping (inf: the limit k = 1); ``variance``: σ_w² (m²/s²). σ_w² ×
+    the mean over the samples with every factor measured of k var(p̂_g) / σ_w², with
+    k = a / (a + c), a = |Cl_p̂| × the damping gain, c the gust's break.
+    """
+    have = np.isfinite(exposure).all(axis=1)
+    if not have.any() or variance <= 0.0:
+        return 0.0
+    _, scale, gain, brk = exposure[have].T
+    if math.isinf(cl_p_hat):                  # the limit of an infinitely damped roll: k = 1
+        return variance * float(np.mean(scale))
+    damping = abs(cl_p_hat) * gain
+    return variance * float(np.mean(damping / (damping + brk) * scale))
 
 
 def wind_rates(wind: np.ndarray, body_change: np.ndarray, rates: np.ndarray) -> np.ndarray:

@@ -44,7 +44,7 @@ from aero_sysid.sampling.differentiation import (
     smoothing_gain,
     StreamingDifferentiator,
 )
-from aero_sysid.sampling.gusts import GustRateFilter, wind_rates
+from aero_sysid.sampling.gusts import GustRateFilter, roll_gust_exposure, wind_rates
 from aero_sysid.sampling.rates import stream_periods
 from aero_sysid.sampling.samples import (
     ALL_COEFFICIENTS,
@@ -73,13 +73,16 @@ _ACCEPTED = {kind: f'accepted_{kind}' for kind in KINDS}   # counter keys
 # above the rigid-body modes of the aircraft flown here). Measured (seed 0, the JSBSim study's
 # noisy flights, median relative error of OLS for alpha < 10 deg, without / with): calm air
 # T37 CL_alpha 0.12 / 0.026, pa28 Cm_q_hat 0.033 / 0.034, A4 Cn_beta 0.058 / 0.023; moderate
-# turbulence pa28 Cm_alpha 0.18 / 0.061, A4 Cn_r_hat 1.02 / 0.50 (docs/results.md).
+# turbulence pa28 Cm_alpha 0.18 / 0.061, A4 Cn_r_hat 1.02 / 0.50 (docs/results.md). Offline
+# samples with p_hat also carry the roll gust's exposure (``roll_gust``), for the fit's σ.
 OFFLINE_DEFAULTS: Mapping[str, Any] = MappingProxyType(
-    {'differentiator': 'centred', 'window_s': 0.08, 'gap_periods': 2.5, 'smoothing_s': 0.2})
+    {'differentiator': 'centred', 'window_s': 0.08, 'gap_periods': 2.5, 'smoothing_s': 0.2,
+     'roll_gust': True})
 # A setting the file gives explicitly keeps its meaning: window (samples) or max_gap (s) set in
 # the file switch the corresponding seconds/periods default off.
 _SUPERSEDES = {'window_s': ('window', 'window_s'), 'gap_periods': ('max_gap', 'gap_periods'),
-               'differentiator': ('differentiator',), 'smoothing_s': ('smoothing_s',)}
+               'differentiator': ('differentiator',), 'smoothing_s': ('smoothing_s',),
+               'roll_gust': ('roll_gust',)}
 # Degree of the smoothing polynomial (``smoothing_s``): a cubic passes a manoeuvre's curvature
 # and inflection within the window.
 SMOOTHING_ORDER = 3
@@ -109,7 +112,11 @@ class SamplerConfig:
     (odd, at least ``order + 2`` samples) and ``max_gap`` = ``gap_periods`` × the median period
     of the slowest aligned stream; 0 (the default) uses ``window``/``max_gap`` as given. A config
     using either is resolved with :meth:`resolved` from the measured rates before sampling.
-    ``smoothing_s`` (s, offline: :func:`sample_bag`; 0 = none): each input and coefficient of
+    ``roll_gust`` (offline): samples with p̂ as an input and coefficients carry the roll gust's
+    exposure (:func:`~aero_sysid.sampling.gusts.roll_gust_exposure`, from the measured wind),
+    from which the uncertainty model predicts the bias of the p̂ slopes; off for air without
+    rotational gusts (the package's own simulator). ``smoothing_s`` (s, offline:
+    :func:`sample_bag`; 0 = none): each input and coefficient of
     the samples is replaced by the value of the cubic fitted over that span of samples around it
     (:func:`~aero_sysid.sampling.differentiation.smooth`, zero phase, per run of samples no more
     than ``max_gap`` apart). Inputs and coefficients pass through the same filter, so a linear
@@ -148,6 +155,7 @@ class SamplerConfig:
     window_s: float = 0.0
     gap_periods: float = 0.0
     smoothing_s: float = 0.0
+    roll_gust: bool = False
 
     def __post_init__(self) -> None:
         for name in ('inputs', 'coefficients'):
@@ -290,7 +298,8 @@ class _AirData:
     dynamic_pressure: float  # Pa
     flags: int           # FLAG_AIR_VELOCITY, FLAG_AIR_DATA of the sample
     wind: Optional[tuple[float, float, float]]  # body FRD (m/s): velocity over ground minus
-    # air velocity, NaN without a measured air velocity; None when no gust input needs it
+    # air velocity, NaN without a measured air velocity; None when neither a gust input nor
+    # the roll-gust exposure needs it
 
 
 class CoefficientSampler:
@@ -308,7 +317,8 @@ class CoefficientSampler:
     :func:`~aero_sysid.sampling.kinematics.air_velocity_at_cg`). Faults are counted
     in :attr:`counters` (reason → count; also 'accepted_<kind>', 'ignored_<kind>', 'samples',
     'resets') with the latest message per reason in :attr:`last_detail`, and the rejected
-    messages per topic in :attr:`rejections` ((kind, reason) → count).
+    messages per topic in :attr:`rejections` ((kind, reason) → count). :attr:`roll_gust`: whether
+    each sample carries its roll-gust exposure (asked for, p̂ an input, coefficients computed).
     """
 
     def __init__(self, vehicle: Vehicle, config: SamplerConfig = SamplerConfig(),
@@ -349,6 +359,9 @@ class CoefficientSampler:
                 int(round(config.max_gap * NS_PER_S)), self._drop)
         self._gust = (GustRateFilter(vehicle.span, config.max_gap) if config.gust_inputs
                       else None)
+        # The roll gust's exposure of offline training samples (gusts.roll_gust_exposure).
+        self.roll_gust: bool = (config.roll_gust and 'p_hat' in config.inputs
+                                and config.with_coefficients)
 
     @property
     def delay_samples(self) -> int:
@@ -571,7 +584,7 @@ class CoefficientSampler:
                 ready.append(((state, air), None))
             else:
                 signals = np.append(state.values['imu'][:3], air.alpha)  # p, q, r, α
-                if air.wind is not None:                                    # v_g, w_g
+                if self._gust is not None and air.wind is not None:         # v_g, w_g
                     signals = np.append(signals, air.wind[1:])
                 ready += self._differentiator.push(state.stamp_ns, signals, (state, air))
         return self._samples(ready)
@@ -590,7 +603,7 @@ class CoefficientSampler:
                 velocity[measured], rates[measured], np.array(self.geometry.air_data_frd),
                 self.geometry.upwash)
         winds: list[Optional[tuple[float, float, float]]] = [None] * len(states)
-        if self._gust is not None:
+        if self._gust is not None or self.roll_gust:
             wind = np.full((len(states), 3), np.nan)
             wind[measured] = odom[measured, 1:4] - velocity[measured]
             winds = [tuple(w) for w in wind.tolist()]
@@ -686,6 +699,11 @@ class CoefficientSampler:
             coefficients = kinematics.coefficients(
                 self.coefficient_names, self.vehicle, force=force, moment=moment, alpha=alpha,
                 dynamic_pressure=np.array([a.dynamic_pressure for a in air]))
+        exposure = (roll_gust_exposure(
+            np.array([a.wind for a in air], dtype=float)[:, 2], airspeed,
+            np.array([a.dynamic_pressure for a in air]),
+            np.array([s.values['odom'][0] for s in states]), self.vehicle)
+            if self.roll_gust else None)
         finite = np.isfinite(inputs).all(axis=1)
         if coefficients is not None:
             finite &= np.isfinite(coefficients).all(axis=1)
@@ -697,7 +715,7 @@ class CoefficientSampler:
                 continue
             out.append(Sample(state.stamp_ns / NS_PER_S, inputs[i],
                               None if coefficients is None else coefficients[i], state.stamp_ns,
-                              int(flags[i])))
+                              int(flags[i]), None if exposure is None else exposure[i]))
         self._counters['samples'] += len(out)
         return out
 
@@ -791,7 +809,9 @@ def sample_bag(path: 'str | Path', vehicle: Vehicle, config: SamplerConfig = Sam
                       if n_out
                       else np.zeros((len(samples), 0))),
         input_names=sampler.input_names, coefficient_names=sampler.coefficient_names,
-        flags=np.array([s.flags for s in samples]))
+        flags=np.array([s.flags for s in samples]),
+        roll_gust=(np.stack([s.roll_gust for s in samples if s.roll_gust is not None])
+                   if sampler.roll_gust else None))
     return smooth_samples(out, config.smoothing_s, config.max_gap)
 
 

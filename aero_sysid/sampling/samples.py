@@ -50,7 +50,9 @@ class SampleSet:
     ``flags``: (N,) int bit sets of :data:`FLAG_NAMES`, or None (not recorded);
     ``input_noise``: (n_in,) each input's noise variance at a sample (units²) where it was
     measured before the inputs were filtered (:func:`~aero_sysid.sampling.sampler.smooth_samples`),
-    or None: :meth:`noise_variance` measures it from the inputs.
+    or None: :meth:`noise_variance` measures it from the inputs; ``roll_gust``: (N, 4) the
+    per-sample roll-gust exposure (:func:`~aero_sysid.sampling.gusts.roll_gust_exposure`) where
+    the sampler had p̂ as an input and an air velocity to measure the wind, else None.
     """
 
     stamps: np.ndarray
@@ -61,6 +63,7 @@ class SampleSet:
     weights: Optional[np.ndarray] = None
     flags: Optional[np.ndarray] = None
     input_noise: Optional[np.ndarray] = None
+    roll_gust: Optional[np.ndarray] = None
 
     def __post_init__(self) -> None:
         n = np.shape(self.stamps)[0] if np.ndim(self.stamps) == 1 else -1
@@ -79,6 +82,8 @@ class SampleSet:
         if self.input_noise is not None and np.shape(self.input_noise) != (len(self.input_names),):
             raise ValueError(f'input_noise shape {np.shape(self.input_noise)} != '
                              f'({len(self.input_names)},)')
+        if self.roll_gust is not None and np.shape(self.roll_gust) != (n, 4):
+            raise ValueError(f'roll_gust shape {np.shape(self.roll_gust)} != ({n}, 4)')
 
     def __len__(self) -> int:
         return int(np.shape(self.stamps)[0])
@@ -123,7 +128,8 @@ class SampleSet:
         return replace(self, stamps=self.stamps[index], inputs=self.inputs[index],
                        coefficients=self.coefficients[index],
                        weights=None if self.weights is None else self.weights[index],
-                       flags=None if self.flags is None else self.flags[index])
+                       flags=None if self.flags is None else self.flags[index],
+                       roll_gust=None if self.roll_gust is None else self.roll_gust[index])
 
     @staticmethod
     def concatenate(sets: Sequence['SampleSet']) -> 'SampleSet':
@@ -142,6 +148,10 @@ class SampleSet:
         flags = None
         if all(s.flags is not None for s in sets):
             flags = np.concatenate([s.flags for s in sets])
+        roll_gust = None
+        if any(s.roll_gust is not None for s in sets):     # NaN (not measured) for the others
+            roll_gust = np.concatenate([np.full((len(s), 4), np.nan) if s.roll_gust is None
+                                        else s.roll_gust for s in sets])
         noise = None
         if any(s.input_noise is not None for s in sets):   # the sets' sample-weighted mean
             sizes = np.array([len(s) for s in sets], dtype=float)
@@ -149,7 +159,8 @@ class SampleSet:
         return SampleSet(np.concatenate([s.stamps for s in sets]),
                          np.concatenate([s.inputs for s in sets]),
                          np.concatenate([s.coefficients for s in sets]),
-                         first.input_names, first.coefficient_names, weights, flags, noise)
+                         first.input_names, first.coefficient_names, weights, flags, noise,
+                         roll_gust)
 
 
 # Lag (samples) of the differences that measure input noise: the sampler's interpolation
@@ -214,7 +225,8 @@ class Sample:
     """One sample at the IMU ``stamp`` (s): inputs (n_in,) and coefficients (n_out,) or None.
 
     ``stamp_ns``: the same stamp exactly, in integer ns (default: ``stamp`` rounded to ns);
-    ``flags``: what was measured (bits of :data:`FLAG_NAMES`).
+    ``flags``: what was measured (bits of :data:`FLAG_NAMES`); ``roll_gust``: (4,) the
+    sample's roll-gust exposure (:func:`~aero_sysid.sampling.gusts.roll_gust_exposure`) or None.
     """
 
     stamp: float
@@ -222,6 +234,7 @@ class Sample:
     coefficients: Optional[np.ndarray]
     stamp_ns: int = -1
     flags: int = 0
+    roll_gust: Optional[np.ndarray] = None
 
     def __post_init__(self) -> None:
         if self.stamp_ns < 0:

@@ -19,8 +19,6 @@ import torch
 from aero_sysid.estimation.estimator import derivative_verdicts, Estimator
 from aero_sysid.identification.baselines import OlsModel
 from aero_sysid.identification.checkpoint import model_from_bytes, model_to_bytes
-from aero_sysid.identification.envelope import Envelope
-from aero_sysid.identification.model import AeroModel, ModelConfig, Standardiser
 from aero_sysid.identification.uncertainty import (
     METADATA_KEY,
     NoiseModel,
@@ -30,22 +28,7 @@ from aero_sysid.identification.uncertainty import (
 )
 from aero_sysid.sampling.samples import Sample, SampleSet
 
-from model_factories import INPUTS, inputs, OUTPUTS, random_model
-
-
-def _linear_model(slopes: np.ndarray, intercept: np.ndarray, x: np.ndarray,
-                  names: tuple = (INPUTS, OUTPUTS)) -> AeroModel:
-    """A one-member model that is exactly C = intercept + slopes·x (identity scalers)."""
-    n_out, n_in = slopes.shape
-    config = ModelConfig(names[0], names[1], (4,), 'tanh', True, 1,
-                         Standardiser(np.zeros(n_in), np.ones(n_in)),
-                         Standardiser(np.zeros(n_out), np.ones(n_out)),
-                         Envelope.from_inputs(x, names[0]))
-    state = {k: np.zeros(shape) for k, shape in config.state_shapes().items()}
-    state['weights.0'] = np.ones(state['weights.0'].shape)
-    state['biases.1'] = intercept[None]
-    state['linear'] = slopes[None]
-    return AeroModel(config, state)
+from model_factories import INPUTS, inputs, linear_model, OUTPUTS, random_model
 
 
 def _flight(n: int = 4000, *, elevator_held: bool = False, seed: int = 3) -> SampleSet:
@@ -95,7 +78,7 @@ def test_member_outputs_and_jacobians_match_autograd_and_the_merged_mean():
 def test_noise_model_of_a_linear_model_is_the_ols_cramer_rao_covariance():
     flight = _flight()
     ols = OlsModel.fit(flight)
-    model = _linear_model(ols.theta[:, 1:], ols.theta[:, 0], flight.inputs)
+    model = linear_model(ols.theta[:, 1:], ols.theta[:, 0], flight.inputs)
     noise = NoiseModel.from_model(with_uncertainty(model, flight))
     # The model's residuals are OLS's, so the refit on them carries OLS's covariance; the
     # tolerance covers the residual refit's rounding (its theta is ~1e-15, not 0).
@@ -108,7 +91,7 @@ def test_noise_model_of_a_linear_model_is_the_ols_cramer_rao_covariance():
 def test_a_model_without_a_noise_model_has_nan_sigma_and_the_noise_model_survives_a_checkpoint():
     flight = _flight(800)
     ols = OlsModel.fit(flight)
-    plain = _linear_model(ols.theta[:, 1:], ols.theta[:, 0], flight.inputs)
+    plain = linear_model(ols.theta[:, 1:], ols.theta[:, 0], flight.inputs)
     sample = Sample(1.0, flight.inputs[400], None)
     est = Estimator(plain).estimate(sample)
     assert np.all(np.isnan(est.coefficients_std)) and np.all(np.isnan(est.jacobian_std))
@@ -133,7 +116,7 @@ def test_a_model_without_a_noise_model_has_nan_sigma_and_the_noise_model_survive
 def test_a_flight_with_the_elevator_held_flags_cm_elevator_not_cm_alpha():
     flight = _flight(elevator_held=True)
     ols = OlsModel.fit(flight)
-    model = with_uncertainty(_linear_model(ols.theta[:, 1:], ols.theta[:, 0], flight.inputs),
+    model = with_uncertainty(linear_model(ols.theta[:, 1:], ols.theta[:, 0], flight.inputs),
                              flight)
     est = Estimator(model).estimate(Sample(1.0, flight.inputs[100], None))
     assert 'Cm/elevator' in est.not_identifiable and 'Cm/alpha' not in est.not_identifiable
@@ -146,7 +129,7 @@ def test_a_flight_with_the_elevator_held_flags_cm_elevator_not_cm_alpha():
     # The same flight with the elevator moving: nothing flagged.
     moving = _flight()
     ols = OlsModel.fit(moving)
-    model = with_uncertainty(_linear_model(ols.theta[:, 1:], ols.theta[:, 0], moving.inputs),
+    model = with_uncertainty(linear_model(ols.theta[:, 1:], ols.theta[:, 0], moving.inputs),
                              moving)
     assert Estimator(model).estimate(Sample(1.0, moving.inputs[100], None)).status()[1] == 'ok'
 
@@ -174,7 +157,7 @@ def test_a_yaw_damper_in_the_loop_flags_the_yaw_derivatives_instead_of_reporting
     for damper in (True, False):
         flight = _lateral_flight(damper)
         ols = OlsModel.fit(flight)
-        model = with_uncertainty(_linear_model(ols.theta[:, 1:], ols.theta[:, 0],
+        model = with_uncertainty(linear_model(ols.theta[:, 1:], ols.theta[:, 0],
                                                flight.inputs, LATERAL), flight)
         flagged[damper] = Estimator(model).estimate(
             Sample(1.0, flight.inputs[100], None)).not_identifiable

@@ -5,7 +5,7 @@ integration of the MIL-F-8785C lag equations on an analytic wind, and the topic 
 named when it is missing. Their use on JSBSim's turbulence is in test/studies/test_outside_fdm.py.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
@@ -195,3 +195,36 @@ def test_gust_inputs_need_the_air_velocity_topic(tmp_path):
     with pytest.raises(BagError, match='required topic.*air_velocity'):
         replay_bag(bag, params, tmp_path / 'm.pt', tmp_path / 'out')
     assert not (tmp_path / 'out').exists()
+
+
+def test_training_samples_carry_the_roll_gust_exposure_of_their_measured_wind(tmp_path):
+    flight = GustyFlight()
+    bag = tmp_path / 'gusty'
+    with BagWriter(bag) as writer:
+        for kind, t_ns, msg in flight.messages(
+                {'imu': 0.01, 'odom': 0.01, 'air_velocity': 0.01, 'controls': 0.01}, 3.0):
+            writer.write(kind, t_ns, msg)
+    config = SamplerConfig(inputs=('p_hat', 'airspeed', 'aileron'), coefficients=('Cl',),
+                           differentiator='centred', use_air_velocity=True, use_thrust=False,
+                           roll_gust=True)
+    samples = sample_bag(bag, TEST_VEHICLE, config)
+    assert samples.roll_gust is not None and len(samples) > 200
+    t, speed = samples.stamps, samples.input('airspeed')
+    b = TEST_VEHICLE.span
+    # Every stream is stamped on the same 10 ms grid, so no interpolation: rounding only.
+    np.testing.assert_allclose(samples.roll_gust[:, 0], flight.wind(t)[:, 2], atol=1e-9)
+    scale = flight.altitude(t)                     # below 1000 ft MIL-F-8785C's L_w is h
+    np.testing.assert_allclose(samples.roll_gust[:, 1], 1.9 ** 2 / (scale * b)
+                               * (b / (2 * speed)) ** 2, rtol=1e-9)
+    roll_inertia = TEST_VEHICLE.ixx - TEST_VEHICLE.ixz ** 2 / TEST_VEHICLE.izz
+    np.testing.assert_allclose(samples.roll_gust[:, 2], 0.6 * speed ** 2 * TEST_VEHICLE.wing_area
+                               * b ** 2 / (2 * speed * roll_inertia), rtol=1e-9)
+    np.testing.assert_allclose(samples.roll_gust[:, 3], 2.6 * speed / np.sqrt(scale * b),
+                               rtol=1e-9)
+    # Not asked for (the streaming default), without p̂, or without coefficients (the live
+    # estimator), no exposure is computed.
+    assert sample_bag(bag, TEST_VEHICLE, replace(config, roll_gust=False)).roll_gust is None
+    assert sample_bag(bag, TEST_VEHICLE, replace(config, inputs=('airspeed', 'aileron'))
+                      ).roll_gust is None
+    assert sample_bag(bag, TEST_VEHICLE, replace(config, with_coefficients=False)
+                      ).roll_gust is None

@@ -100,9 +100,11 @@ def test_offline_defaults_keep_what_the_file_sets():
     base = SamplerConfig(differentiator='causal', window=9, max_gap=0.2)
     assert offline_config(base, set()) == replace(base, **OFFLINE_DEFAULTS)
     kept = offline_config(base, {'window', 'max_gap', 'differentiator'})
-    # rpv.yaml-style files keep samples and seconds; the smoothing they do not set is on.
-    assert kept == replace(base, smoothing_s=OFFLINE_DEFAULTS['smoothing_s'])
-    assert offline_config(base, {'window', 'max_gap', 'differentiator', 'smoothing_s'}) == base
+    # rpv.yaml-style files keep samples and seconds; the smoothing and roll-gust exposure
+    # they do not set are on.
+    assert kept == replace(base, smoothing_s=OFFLINE_DEFAULTS['smoothing_s'], roll_gust=True)
+    assert offline_config(base, {'window', 'max_gap', 'differentiator', 'smoothing_s',
+                                 'roll_gust'}) == base
     assert offline_config(base, {'window'}).window_s == 0.0
     assert offline_config(base, {'window'}).differentiator == 'centred'
 

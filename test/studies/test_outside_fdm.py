@@ -25,6 +25,7 @@ from aero_sysid.commands.samples import offline_settings  # noqa: E402
 from aero_sysid.errors import ConfigError  # noqa: E402
 from aero_sysid.identification.baselines import OlsModel  # noqa: E402
 from aero_sysid.identification.training import fit_model  # noqa: E402
+from aero_sysid.identification.uncertainty import roll_gust_attenuation  # noqa: E402
 from aero_sysid.studies import outside_fdm as of  # noqa: E402
 from aero_sysid.studies.rpv_study import evaluate, Fit  # noqa: E402
 from aero_sysid.studies.seed_spread import nrms_difference_standard_error  # noqa: E402
@@ -191,3 +192,44 @@ def test_gust_inputs_carry_the_air_rotation_the_gyro_misses(pa28_folder, group, 
     assert abs(r) > 0.8, r
     # In calm air they would be sensor noise only: the study leaves them out there.
     assert gust not in replace(SHORT, training_turbulence='none').group(group).inputs
+
+
+def _roll_damping(paths: dict, folder) -> tuple[float, float, float, float]:
+    """Predicted f and σ_w, OLS's Cl_p̂ and the truth's, on a lateral training flight."""
+    settings = offline_settings(folder / of.VEHICLE_FILE)
+    samples, perfect = of.training_samples(paths['train'], settings, SHORT.group('lateral'))
+    share, sigma_w = roll_gust_attenuation(samples)
+    # The truth's inputs are air-relative (no gust inputs: they are zero there).
+    keep = tuple(n for n in samples.input_names if not n.endswith('_gust_hat'))
+    roll = samples.coefficient_names.index('Cl')
+    ols = OlsModel.fit(samples).theta[roll, 1 + samples.input_names.index('p_hat')]
+    truth = OlsModel.fit(perfect.select(keep)).theta[roll, 1 + keep.index('p_hat')]
+    return share, sigma_w, ols, truth
+
+
+def test_the_roll_gusts_attenuation_is_predicted_where_the_airframe_feels_it(tmp_path,
+                                                                           pa28_folder, capsys):
+    # T37's damping tables use the air-relative roll rate: least squares on the gyro's p̂
+    # comes out 70 % low (measured on this 40 s flight), and the measured vertical gust
+    # predicts 0.65 of it. The prediction rests on the Dryden roll spectrum and a first-order
+    # roll mode (measured within 0.9-1.3 of JSBSim's on the five aircraft, docs/results.md):
+    # 0.15 of f covers that; without the term f is 0.
+    paths = of.fly_flights('T37', tmp_path, replace(SHORT, aircraft=('T37',)))
+    share, sigma_w, ols, truth = _roll_damping(paths, tmp_path)
+    assert sigma_w > 2.0                          # moderate turbulence, measured
+    assert abs(share - (1.0 - ols / truth)) < 0.15, (share, ols, truth)
+    # fit says so, and its σ flags the slope rather than reporting it with confidence.
+    assert cli.main(['fit', str(paths['train']), '--vehicle', str(tmp_path / of.VEHICLE_FILE),
+                     '--axes', 'lateral', '--model', str(tmp_path / 'lateral.pt'),
+                     '--ensemble', '1', '--epochs', '50']) == 0
+    printed = capsys.readouterr().out
+    assert 'predicts a roll gust the gyro cannot see' in printed
+    line = next(x for x in printed.splitlines() if x.strip().startswith('Cl/p_hat'))
+    assert line.endswith('not identifiable'), line
+    # pa28's tables use the inertial rate, so its roll rate does not follow the predicted
+    # gust; the flight contradicts the prediction (f far above 1 even at the estimate's
+    # damping) and the term is dropped: its OLS Cl_p̂ is right (-0.47 against JSBSim's -0.47).
+    share, sigma_w, ols, _ = _roll_damping(of.fly_flights('pa28', pa28_folder, SHORT),
+                                           pa28_folder)
+    assert sigma_w > 2.0 and share == 0.0
+    assert abs(ols + 0.47) < 0.05
