@@ -14,6 +14,7 @@ them spends its capacity on it.
 """
 
 from dataclasses import replace
+import json
 
 import numpy as np
 import pytest
@@ -25,7 +26,10 @@ from aero_sysid.commands.samples import offline_settings  # noqa: E402
 from aero_sysid.errors import ConfigError  # noqa: E402
 from aero_sysid.identification.baselines import OlsModel  # noqa: E402
 from aero_sysid.identification.training import fit_model  # noqa: E402
-from aero_sysid.identification.uncertainty import roll_gust_attenuation  # noqa: E402
+from aero_sysid.identification.uncertainty import (  # noqa: E402
+    MAX_ROLL_GUST_SHARE,
+    roll_gust_attenuation,
+)
 from aero_sysid.studies import outside_fdm as of  # noqa: E402
 from aero_sysid.studies.rpv_study import evaluate, Fit  # noqa: E402
 from aero_sysid.studies.seed_spread import nrms_difference_standard_error  # noqa: E402
@@ -211,9 +215,11 @@ def test_the_roll_gusts_attenuation_is_predicted_where_the_airframe_feels_it(tmp
                                                                            pa28_folder, capsys):
     # T37's damping tables use the air-relative roll rate: least squares on the gyro's p̂
     # comes out 70 % low (measured on this 40 s flight), and the measured vertical gust
-    # predicts 0.65 of it. The prediction rests on the Dryden roll spectrum and a first-order
-    # roll mode (measured within 0.9-1.3 of JSBSim's on the five aircraft, docs/results.md):
-    # 0.15 of f covers that; without the term f is 0.
+    # predicts 0.65. The prediction rests on the Dryden roll spectrum and a first-order roll
+    # mode: with the true damping it gave 0.96 of T37's attenuation on the study's 100 s flight
+    # (0.75-1.27 over the four aircraft that feel the gust, docs/results.md); 0.15 of f covers
+    # that and this flight's shorter average of σ_w (about 8 scale lengths L_w / V). Without
+    # the term f is 0.
     paths = of.fly_flights('T37', tmp_path, replace(SHORT, aircraft=('T37',)))
     share, sigma_w, ols, truth = _roll_damping(paths, tmp_path)
     assert sigma_w > 2.0                          # moderate turbulence, measured
@@ -223,9 +229,22 @@ def test_the_roll_gusts_attenuation_is_predicted_where_the_airframe_feels_it(tmp
                      '--axes', 'lateral', '--model', str(tmp_path / 'lateral.pt'),
                      '--ensemble', '1', '--epochs', '50']) == 0
     printed = capsys.readouterr().out
-    assert 'predicts a roll gust the gyro cannot see' in printed
+    note = next(x for x in printed.splitlines() if 'predicts a roll gust' in x)
     line = next(x for x in printed.splitlines() if x.strip().startswith('Cl/p_hat'))
     assert line.endswith('not identifiable'), line
+    # inspect gives the same prediction before any fit (the lateral axes set in the file).
+    lateral = tmp_path / 'lateral.yaml'
+    lateral.write_text((tmp_path / of.VEHICLE_FILE).read_text()
+                       + '    sampler:\n      axes: lateral\n')
+    assert cli.main(['inspect', str(paths['train']), '--vehicle', str(lateral),
+                     '--out', str(tmp_path / 'quality')]) == 0
+    # The same samples and measure as fit's: the same line. Over the axis set's inputs (no
+    # gust inputs) the prediction is the cap, 0.9, where least squares is 0.66 low (measured):
+    # conservative, as the larger root is meant to be.
+    assert note.split('fit: ')[1] in capsys.readouterr().out
+    report = json.loads((tmp_path / 'quality' / 'quality.json').read_text())
+    assert 0.66 <= report['roll_gust_share'] <= MAX_ROLL_GUST_SHARE
+    assert report['vertical_gust_std'] == pytest.approx(sigma_w, rel=1e-6)
     # pa28's tables use the inertial rate, so its roll rate does not follow the predicted
     # gust; the flight contradicts the prediction (f far above 1 even at the estimate's
     # damping) and the term is dropped: its OLS Cl_p̂ is right (-0.47 against JSBSim's -0.47).
