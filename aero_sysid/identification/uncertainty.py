@@ -35,8 +35,9 @@ Two parts, added as variances:
   from the measured vertical gust): the p̂ slope shrinks by f = γ (Σ⁻¹)_pp and the slopes
   correlated with p̂ move with it. By Sherman–Morrison the bias is
   β̂ − β = −γ Σ⁻¹ e_p β̂_p / (1 − f); γ depends on the true Cl_p̂, so f is solved from β̂
-  (:func:`_roll_gust_bias`; at most :data:`MAX_ROLL_GUST_SHARE`, which leaves σ = 9 |β̂| on a
-  p̂ slope the gust hides entirely), and |bias| is added as one more standard deviation.
+  and Cl's residual, which must have room for the gust's moment (:func:`_roll_gust_bias`; at
+  most :data:`MAX_ROLL_GUST_SHARE`, which leaves σ = 9 |β̂| on a p̂ slope the gust hides
+  entirely), and |bias| is added as one more standard deviation.
   Samples without a measured wind (no ``air_velocity``) or in calm air give 0.
 
 The noise model is computed once from the training samples (:func:`with_uncertainty`) and kept
@@ -58,7 +59,11 @@ from aero_sysid.identification.forward_mode import (
     stack_members,
 )
 from aero_sysid.identification.model import AeroModel
-from aero_sysid.sampling.gusts import roll_gust_covariance, vertical_gust_variance
+from aero_sysid.sampling.gusts import (
+    roll_gust_covariance,
+    roll_gust_variance,
+    vertical_gust_variance,
+)
 from aero_sysid.sampling.samples import SampleSet
 
 METADATA_KEY = 'uncertainty'
@@ -147,14 +152,12 @@ REL_DISAGREE = 0.25
 # p̂ slope entirely (predicted 1.25 for JSBSim's c310, whose OLS Cl_p̂ is 99 % low), and the
 # σ it leaves, f / (1 − f) = 9 times the estimate, marks the slope not identifiable.
 MAX_ROLL_GUST_SHARE = 0.9
-# The predicted gust's consistency with the flight: its share of p̂ must stay near or below
-# all of p̂⊥ (the airframe's response to the gust is a part of p̂), f ≲ 1, even at the least
-# damping the estimate allows (|β̂|: the smallest share). Above this the measured roll rate
-# varies far less than the predicted gust would make it, and the term is dropped. Measured:
-# σ_p predicted from the measured σ_w at 0.86-0.92 of JSBSim's, and the roll mode's share
-# within 0.1 (docs/results.md), so 1.5 leaves a 50 % margin; JSBSim's pa28, whose tables
-# ignore the roll gust, gives 16.
-MAX_ROLL_GUST_EXCESS = 1.5
+# How far the roll gust may be from its Dryden prediction (a factor λ on var(p̂_g)). Measured:
+# σ_p predicted from the measured σ_w at 0.86-0.92 of JSBSim's, and the attenuation predicted
+# with the true damping at 0.75-1.27 of JSBSim's on the four aircraft whose tables feel the
+# roll gust (docs/results.md): a factor 2 either way holds that with margin. JSBSim's pa28,
+# whose tables ignore the roll gust, would need λ below 0.06.
+ROLL_GUST_SCALES = (0.5, 2.0)
 
 
 def _slope_check(model: AeroModel,
@@ -200,7 +203,7 @@ def noise_model(model: AeroModel, samples: SampleSet) -> NoiseModel:
     spread = centred.T @ centred / len(s)                                 # X̃ᵀX̃/N
     bias = -np.linalg.solve(spread, s.noise_variance()[:, None] * slopes.T).T
     gap = np.where(disagree, np.abs(mean - slopes), 0.0)
-    gust, share, sigma_w = _roll_gust_bias(s, slopes, spread)
+    gust, share, sigma_w = _roll_gust_bias(s, ols, spread)
     return NoiseModel(fit.covariance, fit.residual_std, bias, len(s), gap, gust, share, sigma_w)
 
 
@@ -208,10 +211,14 @@ def roll_gust_note(share: float, sigma_w: float) -> str:
     """One line on a predicted roll-gust attenuation ``share`` of the p̂ slopes ('' for none)."""
     if not share > 0.0:
         return ''
-    hidden = f'at least {share:.0%}' if share >= MAX_ROLL_GUST_SHARE else f'{share:.0%}'
+    if share >= MAX_ROLL_GUST_SHARE:
+        hidden = (f"at least {share:.0%} of the p_hat slopes (the airframe's Cl/p_hat is more "
+                  f'than {1 / (1 - share):.0f} times what this flight shows')
+    else:
+        hidden = (f"{share:.0%} of the p_hat slopes (the airframe's Cl/p_hat is about "
+                  f'{1 / (1 - share):.2g} times what this flight shows')
     return (f'the measured vertical gust (σ_w {sigma_w:.2g} m/s) predicts a roll gust the gyro '
-            f'cannot see, which hides {hidden} of the p_hat slopes (least squares on this '
-            'flight comes out that much too small; their σ carries the bias)')
+            f'cannot see, which hides {hidden}; the σ carries the bias)')
 
 
 def roll_gust_attenuation(samples: SampleSet) -> tuple[float, float]:
@@ -228,8 +235,7 @@ def roll_gust_attenuation(samples: SampleSet) -> tuple[float, float]:
     s = samples.subset(np.isfinite(samples.inputs).all(axis=1)
                        & np.isfinite(samples.coefficients).all(axis=1))
     centred = s.inputs - s.inputs.mean(axis=0)
-    _, share, sigma_w = _roll_gust_bias(s, OlsModel.fit(s).theta[:, 1:],
-                                        centred.T @ centred / len(s))
+    _, share, sigma_w = _roll_gust_bias(s, OlsModel.fit(s), centred.T @ centred / len(s))
     return share, sigma_w
 
 
@@ -239,50 +245,60 @@ def _runs(stamps: np.ndarray) -> np.ndarray:
     return np.concatenate([[0], np.cumsum((step <= 0.0) | (step > 1.0))])
 
 
-def _roll_gust_bias(s: SampleSet, slopes: np.ndarray,
+def _roll_gust_bias(s: SampleSet, ols: OlsModel,
                     spread: np.ndarray) -> tuple[Optional[np.ndarray], float, float]:
     """The roll gust's slope bias (n_out, n_in), its share f and σ_w (see the module docstring).
 
-    ``slopes`` (n_out, n_in): OLS's on ``s``; ``spread``: X̃ᵀX̃/N. (None, 0, 0) where ``s``
-    carries no exposure, p̂ is not an input or Cl not a coefficient.
+    ``ols``: least squares on ``s``; ``spread``: X̃ᵀX̃/N. (None, 0, 0) where ``s`` carries no
+    exposure, p̂ is not an input or Cl not a coefficient.
 
-    f solves f = γ(|β̂_p| / (1 − f)) (Σ⁻¹)_pp: the attenuation the true damping |β̂_p| / (1 − f)
-    implies. Where the predicted gust is larger than the p̂ it could hide in, that has two
-    roots (a weakly damped airframe the gust barely moves, or a well damped one it moves a lot,
-    whose slope it hid): the data cannot tell them apart, and the σ takes the larger. Where
-    even |β̂| implies f > :data:`MAX_ROLL_GUST_EXCESS` the flight contradicts the prediction
-    (its roll rate does not move with the gust) and the bias is 0.
+    The attenuation f and the true damping |β̂_p| / (1 − f) must explain the flight twice: f =
+    λ γ (Σ⁻¹)_pp, with the predicted roll gust's variance scaled by λ (the Dryden prediction's
+    own error, :data:`ROLL_GUST_SCALES`), and the gust's moment the regressors cannot take up,
+    β_p² (λ var(p̂_g) − λ² γ² (Σ⁻¹)_pp), must fit in Cl's least-squares residual variance (with
+    no label noise at all it is that residual). f is the largest attenuation that does both:
+    conservative where the labels are noisy, about the truth where the gust dominates the
+    residual. No such f (the roll rate does not move with the gust, or the residual has no room
+    for its moment): the flight contradicts the prediction and the bias is 0.
     """
     exposure = s.roll_gust
     if exposure is None or 'p_hat' not in s.input_names or 'Cl' not in s.coefficient_names:
         return None, 0.0, 0.0
     p, roll = s.input_names.index('p_hat'), s.coefficient_names.index('Cl')
+    slopes = ols.theta[:, 1:]
     u = np.linalg.solve(spread, np.eye(len(spread))[p])                  # Σ⁻¹ e_p
     var_w = vertical_gust_variance(exposure, _runs(s.stamps))
     if var_w <= 0.0:                          # no wind measured, or a constant one
         return np.zeros_like(slopes), 0.0, 0.0
     estimate = abs(float(slopes[roll, p]))
+    residual = float(ols.residual_std[roll]) ** 2
+    var_g = roll_gust_variance(exposure, var_w)
+    low, high = ROLL_GUST_SCALES
 
-    def excess(share: float) -> float:        # predicted minus assumed attenuation
+    def explains(share: float) -> bool:       # both conditions at attenuation ``share``
         damping = estimate / (1.0 - share)
-        return roll_gust_covariance(exposure, damping, var_w) * float(u[p]) - share
+        cov = roll_gust_covariance(exposure, damping, var_w) * float(u[p])
+        if not cov > 0.0:
+            return False
+        scale = share / cov
+        unexplained = damping ** 2 * scale * (var_g - scale * cov ** 2 / float(u[p]))
+        return low <= scale <= high and unexplained <= residual
 
-    if excess(0.0) > MAX_ROLL_GUST_EXCESS:    # the data contradict the predicted gust
+    # f from 0.001 to 0.999, evenly in log(1 − f): the true damping |β̂| / (1 − f) spans
+    # three decades, and a gust that hides nearly all of it (JSBSim's c310: 0.99) is found.
+    grid = 1.0 - np.geomspace(0.999, 0.001, 121)
+    ok = np.flatnonzero([explains(f) for f in grid])
+    if not len(ok):                           # the data contradict the predicted gust
         return np.zeros_like(slopes), 0.0, math.sqrt(var_w)
-    grid = np.linspace(0.0, MAX_ROLL_GUST_SHARE, 91)
-    # f → 1 (an infinitely damped airframe follows all of the gust, k → 1) closes the grid.
-    limit = roll_gust_covariance(exposure, math.inf, var_w) * float(u[p]) - 1.0
-    above = np.append([excess(f) for f in grid], limit) > 0.0
-    changes = np.flatnonzero(above[1:] != above[:-1])
-    if not len(changes) or changes[-1] == len(grid) - 1:      # a root at or above the cap
-        share = MAX_ROLL_GUST_SHARE
-    else:                                     # the largest root: bisect its grid interval
-        i = int(changes[-1])
-        lo, hi = float(grid[i]), float(grid[i + 1])
+    i = int(ok[-1])
+    share = float(grid[i])
+    if i < len(grid) - 1 and share < MAX_ROLL_GUST_SHARE:   # bisect to the edge above it
+        lo, hi = share, float(grid[i + 1])
         while hi - lo > 1e-9:
             mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if (excess(mid) > 0.0) == above[i] else (lo, mid)
+            lo, hi = (mid, hi) if explains(mid) else (lo, mid)
         share = lo
+    share = min(share, MAX_ROLL_GUST_SHARE)
     gamma = share / float(u[p])
     return (np.abs(gamma * np.outer(slopes[:, p], u) / (1.0 - share)), share,
             math.sqrt(var_w))

@@ -109,10 +109,19 @@ def vertical_gust_variance(exposure: np.ndarray, runs: np.ndarray) -> float:
     return float(np.mean(centred ** 2))
 
 
+def roll_gust_variance(exposure: np.ndarray, variance: float) -> float:
+    """Mean var(p̂_g) of samples with roll-gust ``exposure`` (N, 4) in a gust of σ_w² ``variance``.
+
+    Over the samples with every factor measured; 0 with none.
+    """
+    have = np.isfinite(exposure).all(axis=1)
+    return variance * float(np.mean(exposure[have, 1])) if have.any() else 0.0
+
+
 def roll_gust_covariance(exposure: np.ndarray, cl_p_hat: float, variance: float) -> float:
     """cov(p̂, p̂_g) of samples with roll-gust ``exposure`` (N, 4).
 
-    ``cl_p_hat``: the roll damping (inf: the limit k = 1); ``variance``: σ_w² (m²/s²). σ_w² ×
+    ``cl_p_hat``: the roll damping; ``variance``: σ_w² (m²/s²). σ_w² ×
     the mean over the samples with every factor measured of k var(p̂_g) / σ_w², with
     k = a / (a + c), a = |Cl_p̂| × the damping gain, c the gust's break.
     """
@@ -120,8 +129,6 @@ def roll_gust_covariance(exposure: np.ndarray, cl_p_hat: float, variance: float)
     if not have.any() or variance <= 0.0:
         return 0.0
     _, scale, gain, brk = exposure[have].T
-    if math.isinf(cl_p_hat):                  # the limit of an infinitely damped roll: k = 1
-        return variance * float(np.mean(scale))
     damping = abs(cl_p_hat) * gain
     return variance * float(np.mean(damping / (damping + brk) * scale))
 

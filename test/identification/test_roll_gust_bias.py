@@ -2,10 +2,11 @@
 
 A roll mode flown through a Dryden roll gust (first-order, MIL-HDBK-1797's σ_p and break from
 σ_w, L_w and b), with the damping acting on the air-relative rate and no label noise: least
-squares on the gyro's p̂ comes out low. The noise model, given only the vertical wind's samples
-and the flight's exposure factors, must predict that bias (on Cl_p̂ and on the aileron slope
-that moves with it) as the simulation measures it, flag the slope when the gust hides most of
-it, and add nothing in calm air.
+squares on the gyro's p̂ comes out low. The noise model, given only the vertical wind's samples,
+the flight's exposure factors and its own residual, must predict that bias (on Cl_p̂ and on the
+aileron slope that moves with it) as the simulation measures it, stay conservative with noisy
+labels, flag the slope when the gust hides most of it, and add nothing in calm air or where
+the airframe does not feel the gust.
 """
 
 import numpy as np
@@ -37,11 +38,12 @@ def _vehicle(damping_gain: float) -> Vehicle:
                    wing_area=16.0, chord=1.6, span=SPAN, air_density=1.2)
 
 
-def _flight(sigma_w: float, damping_gain: float, seed: int = 0,
-            felt: bool = True) -> tuple[SampleSet, Vehicle]:
+def _flight(sigma_w: float, damping_gain: float, seed: int = 0, felt: bool = True,
+            label_noise: float = 0.0) -> tuple[SampleSet, Vehicle]:
     """Samples (p_hat, aileron) → Cl of a roll mode in a roll gust of vertical σ ``sigma_w``.
 
-    ``felt=False``: an airframe whose damping ignores the roll gust (JSBSim's pa28 tables).
+    ``felt=False``: an airframe whose damping ignores the roll gust (JSBSim's pa28 tables);
+    ``label_noise``: the standard deviation of white noise on Cl.
     """
     rng = np.random.default_rng(seed)
     vehicle = _vehicle(damping_gain)
@@ -65,7 +67,7 @@ def _flight(sigma_w: float, damping_gain: float, seed: int = 0,
             return lp * (CL_P * (rate - gust[j]) * hat + CL_DA * aileron[j])
         mid = p[i - 1] + 0.5 * DT * p_dot(p[i - 1], i - 1)
         p[i] = p[i - 1] + DT * p_dot(mid, i - 1)
-    cl = CL_P * (p - gust) * hat + CL_DA * aileron
+    cl = CL_P * (p - gust) * hat + CL_DA * aileron + label_noise * rng.normal(size=N)
     wind = sigma_w * rng.normal(size=N)            # only its variance is used
     exposure = roll_gust_exposure(wind, np.full(N, SPEED), np.full(N, 0.5 * 1.2 * SPEED ** 2),
                                   np.full(N, ALTITUDE), vehicle)
@@ -95,17 +97,33 @@ def test_the_predicted_roll_gust_bias_is_the_one_least_squares_shows():
     assert abs(noise.vertical_gust_std - 1.0) < 0.01   # 1e5 white samples: 0.2 % standard error
 
 
-def test_the_attenuation_is_the_larger_root_where_the_estimate_allows_two():
+def test_the_residual_tells_the_true_attenuation_where_the_estimate_allows_two():
     # A strong gust (predicted var(p̂_g) > var(p̂⊥)): a weakly damped airframe barely moved
-    # (f 0.46) and the true, well damped one (f 0.82) explain the same estimate; the σ takes
-    # the larger. The same sampling error as above bounds f: 0.05 (at f = 0.8, 12 % of 1 − f);
-    # the smaller root would be 0.36 off.
+    # (f 0.46) and the true, well damped one (f 0.82) explain the same estimate. Cl's residual
+    # is the gust's moment the regressors cannot take up (no label noise here), which rules out
+    # anything above the truth, and the largest f it allows is the truth. The same sampling
+    # error as above bounds f: 0.05 (at f = 0.8, 12 % of 1 − f); the smaller root is 0.36 off.
     for sigma_w, gain in ((3.0, 6.0), (3.0, 1.0)):
         flight, _ = _flight(sigma_w=sigma_w, damping_gain=gain)
         noise, ols = _noise(flight)
         truth = (ols.theta[0, 1] - CL_P) / -CL_P              # β̂_p = (1 − f) β_p
         assert truth > 0.6
         assert abs(noise.roll_gust_share - truth) < 0.05, (sigma_w, gain)
+
+
+def test_label_noise_leaves_the_attenuation_conservative():
+    # White label noise as large as the gust's own moment in the residual: the residual no
+    # longer bounds f at the truth, and the largest f it allows is above it (so the σ still
+    # holds the error), but no more than the prediction's scale allows (λ ≤ 2).
+    clean, _ = _flight(sigma_w=1.0, damping_gain=6.0)
+    noise, ols = _noise(clean)
+    gust_part = float(ols.residual_std[0])                # the exact labels' residual
+    noisy, _ = _flight(sigma_w=1.0, damping_gain=6.0, label_noise=gust_part)
+    noise, ols = _noise(noisy)
+    truth = (ols.theta[0, 1] - CL_P) / -CL_P
+    assert truth - 0.05 < noise.roll_gust_share < MAX_ROLL_GUST_SHARE, (noise.roll_gust_share,
+                                                                      truth)
+    assert noise.roll_gust[0, 0] > 0.9 * abs(ols.theta[0, 1] - CL_P)
 
 
 def test_a_gust_that_hides_the_damping_flags_it_and_calm_air_adds_nothing():
@@ -128,7 +146,7 @@ def test_a_gust_that_hides_the_damping_flags_it_and_calm_air_adds_nothing():
 def test_a_flight_whose_roll_rate_ignores_the_predicted_gust_drops_the_term():
     # The vertical gust is measured, but the airframe does not roll with a roll gust: the p̂
     # it would add (k var(p̂_g), even at the estimate's damping) is several times all of the
-    # p̂ the controls do not explain, which the flight contradicts.
+    # p̂ the controls do not explain, and the exact labels leave no residual for its moment.
     flight, _ = _flight(sigma_w=3.0, damping_gain=6.0, felt=False)
     noise, ols = _noise(flight)
     np.testing.assert_allclose(ols.theta[0, 1:], [CL_P, CL_DA], rtol=1e-6)   # no gust: exact

@@ -26,10 +26,7 @@ from aero_sysid.commands.samples import offline_settings  # noqa: E402
 from aero_sysid.errors import ConfigError  # noqa: E402
 from aero_sysid.identification.baselines import OlsModel  # noqa: E402
 from aero_sysid.identification.training import fit_model  # noqa: E402
-from aero_sysid.identification.uncertainty import (  # noqa: E402
-    MAX_ROLL_GUST_SHARE,
-    roll_gust_attenuation,
-)
+from aero_sysid.identification.uncertainty import roll_gust_attenuation  # noqa: E402
 from aero_sysid.studies import outside_fdm as of  # noqa: E402
 from aero_sysid.studies.rpv_study import evaluate, Fit  # noqa: E402
 from aero_sysid.studies.seed_spread import nrms_difference_standard_error  # noqa: E402
@@ -214,16 +211,16 @@ def _roll_damping(paths: dict, folder) -> tuple[float, float, float, float]:
 def test_the_roll_gusts_attenuation_is_predicted_where_the_airframe_feels_it(tmp_path,
                                                                            pa28_folder, capsys):
     # T37's damping tables use the air-relative roll rate: least squares on the gyro's p̂
-    # comes out 70 % low (measured on this 40 s flight), and the measured vertical gust
-    # predicts 0.65. The prediction rests on the Dryden roll spectrum and a first-order roll
-    # mode: with the true damping it gave 0.96 of T37's attenuation on the study's 100 s flight
-    # (0.75-1.27 over the four aircraft that feel the gust, docs/results.md); 0.15 of f covers
-    # that and this flight's shorter average of σ_w (about 8 scale lengths L_w / V). Without
-    # the term f is 0.
+    # comes out 70 % low (measured on this 40 s flight), and the measured vertical gust with
+    # Cl's residual predicts 0.70. The prediction rests on the Dryden roll spectrum and a
+    # first-order roll mode, and is the largest attenuation the residual has room for: on the
+    # study's 100 s flights 737 0.58 and T37 0.61 against 0.61, A4 0.33 against 0.44, c310
+    # the cap 0.9 against 0.99 (docs/results.md). 0.1 of f covers T37 with margin; without the
+    # term f is 0.
     paths = of.fly_flights('T37', tmp_path, replace(SHORT, aircraft=('T37',)))
     share, sigma_w, ols, truth = _roll_damping(paths, tmp_path)
     assert sigma_w > 2.0                          # moderate turbulence, measured
-    assert abs(share - (1.0 - ols / truth)) < 0.15, (share, ols, truth)
+    assert abs(share - (1.0 - ols / truth)) < 0.1, (share, ols, truth)
     # fit says so, and its σ flags the slope rather than reporting it with confidence.
     assert cli.main(['fit', str(paths['train']), '--vehicle', str(tmp_path / of.VEHICLE_FILE),
                      '--axes', 'lateral', '--model', str(tmp_path / 'lateral.pt'),
@@ -239,15 +236,15 @@ def test_the_roll_gusts_attenuation_is_predicted_where_the_airframe_feels_it(tmp
     assert cli.main(['inspect', str(paths['train']), '--vehicle', str(lateral),
                      '--out', str(tmp_path / 'quality')]) == 0
     # The same samples and measure as fit's: the same line. Over the axis set's inputs (no
-    # gust inputs) the prediction is the cap, 0.9, where least squares is 0.66 low (measured):
-    # conservative, as the larger root is meant to be.
+    # gust inputs) least squares is 0.66 low (measured), and the prediction 0.67.
     assert note.split('fit: ')[1] in capsys.readouterr().out
     report = json.loads((tmp_path / 'quality' / 'quality.json').read_text())
-    assert 0.66 <= report['roll_gust_share'] <= MAX_ROLL_GUST_SHARE
+    assert abs(report['roll_gust_share'] - 0.66) < 0.1
     assert report['vertical_gust_std'] == pytest.approx(sigma_w, rel=1e-6)
     # pa28's tables use the inertial rate, so its roll rate does not follow the predicted
-    # gust; the flight contradicts the prediction (f far above 1 even at the estimate's
-    # damping) and the term is dropped: its OLS Cl_p̂ is right (-0.47 against JSBSim's -0.47).
+    # gust (the attenuation it would cause is far above 1 even at the estimate's damping):
+    # the flight contradicts the prediction and the term is dropped; its OLS Cl_p̂ is right
+    # (-0.47 against JSBSim's -0.47).
     share, sigma_w, ols, _ = _roll_damping(of.fly_flights('pa28', pa28_folder, SHORT),
                                            pa28_folder)
     assert sigma_w > 2.0 and share == 0.0
