@@ -10,6 +10,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from aero_sysid.messages.records import NS_PER_S
+from aero_sysid.sampling.gusts import EXPOSURE_COLUMNS
 
 DEFAULT_INPUTS = ('alpha', 'q_hat', 'airspeed', 'elevator', 'throttle')
 DEFAULT_COEFFICIENTS = ('CL', 'CD', 'Cm')
@@ -82,8 +83,9 @@ class SampleSet:
         if self.input_noise is not None and np.shape(self.input_noise) != (len(self.input_names),):
             raise ValueError(f'input_noise shape {np.shape(self.input_noise)} != '
                              f'({len(self.input_names)},)')
-        if self.roll_gust is not None and np.shape(self.roll_gust) != (n, 4):
-            raise ValueError(f'roll_gust shape {np.shape(self.roll_gust)} != ({n}, 4)')
+        if self.roll_gust is not None and np.shape(self.roll_gust) != (n, len(EXPOSURE_COLUMNS)):
+            raise ValueError(f'roll_gust shape {np.shape(self.roll_gust)} != '
+                             f'({n}, {len(EXPOSURE_COLUMNS)})')
 
     def __len__(self) -> int:
         return int(np.shape(self.stamps)[0])
@@ -150,7 +152,8 @@ class SampleSet:
             flags = np.concatenate([s.flags for s in sets])
         roll_gust = None
         if any(s.roll_gust is not None for s in sets):     # NaN (not measured) for the others
-            roll_gust = np.concatenate([np.full((len(s), 4), np.nan) if s.roll_gust is None
+            roll_gust = np.concatenate([np.full((len(s), len(EXPOSURE_COLUMNS)), np.nan)
+                                        if s.roll_gust is None
                                         else s.roll_gust for s in sets])
         noise = None
         if any(s.input_noise is not None for s in sets):   # the sets' sample-weighted mean
