@@ -1,6 +1,6 @@
 """A standard deviation for every coefficient and derivative the model estimates, per sample.
 
-Two parts, added as variances:
+Its parts, added as variances:
 
 - Ensemble spread: the variance over the K members of each coefficient and derivative at the
   sample (ddof 1; zero for one member). It measures how much the fit itself is undetermined

@@ -52,8 +52,9 @@ class SampleSet:
     ``input_noise``: (n_in,) each input's noise variance at a sample (units²) where it was
     measured before the inputs were filtered (:func:`~aero_sysid.sampling.sampler.smooth_samples`),
     or None: :meth:`noise_variance` measures it from the inputs; ``roll_gust``: (N, 4) the
-    per-sample roll-gust exposure (:func:`~aero_sysid.sampling.gusts.roll_gust_exposure`) where
-    the sampler had p̂ as an input and an air velocity to measure the wind, else None.
+    per-sample roll-gust exposure (:func:`~aero_sysid.sampling.gusts.roll_gust_exposure`; its
+    wind NaN where no air velocity measured it) where the sampler was asked for it (offline,
+    p̂ an input), else None.
     """
 
     stamps: np.ndarray
