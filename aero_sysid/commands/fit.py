@@ -6,7 +6,9 @@ differentiator, window and largest gap from the measured rates: :mod:`~.samples`
 the ``trainer`` node's ``training.*`` settings, which the options below override. ``--axes``
 (like the ``sampler.axes`` parameter, which it overrides) picks the model's inputs and
 coefficients from :data:`~aero_sysid.sampling.samples.AXES`: longitudinal, lateral or full.
-The model is written atomically; an existing ``OUT`` is kept unless ``--overwrite``.
+The model is written atomically; an existing ``OUT`` is kept unless ``--overwrite``. Where a
+bag's measured wind rotates the air beyond :data:`~.samples.GUST_HINT` of the body rate and
+the inputs lack that rate's gust input, ``fit`` says to list it (docs/interface.md).
 """
 
 import argparse
@@ -15,6 +17,9 @@ from pathlib import Path
 
 from aero_sysid.commands.samples import (
     add_window_arguments,
+    GUST_HINT,
+    gust_rotation,
+    GUST_SCALE_NOTE,
     measured_note,
     measured_samples,
     offline_settings,
@@ -93,6 +98,15 @@ def run(args: argparse.Namespace) -> int:
     names = topic_names(args)
     sets = [measured_samples(bag, settings, args, names=names) for bag in args.bags]
     samples = SampleSet.concatenate(sets)
+    for bag in args.bags:     # the air's rotation the gyro misses, where an input could take it
+        large = {g: v for g, v in gust_rotation(bag, settings, args, names)[0].items()
+                 if v > GUST_HINT}
+        if large:
+            figures = ', '.join(f'{g} {v:.2f}x' for g, v in large.items())
+            print(f"aero-sysid fit: {bag}: the air's own rotation from the measured wind, "
+                  f"spread over the rate's: {figures} ({GUST_SCALE_NOTE}): the damping "
+                  f'derivatives come out biased unless sampler.inputs lists '
+                  f'{", ".join(large)} beside the rates (docs/interface.md)')
     print(f'aero-sysid fit: {propulsion_note(samples)}; {measured_note(samples)}')
     print(f'aero-sysid fit: {len(samples)} samples from {len(sets)} bag(s); training '
           f'{"x".join(map(str, config.hidden))} x{config.ensemble} on '

@@ -6,7 +6,8 @@ the header stamps; the mass topic, which has none, from its log times); then the
 model input: spread, range, frequency band, variance inflation, the correlation between inputs,
 the condition number of the regressors and which inputs' derivatives the flight can separate
 (:mod:`aero_sysid.sampling.quality`). With an ``air_velocity`` topic, also how large the air's
-own rotation is beside the body rates the inputs hold (:func:`gust_rotation`) and, with p̂
+own rotation is beside the body rates the inputs hold
+(:func:`~aero_sysid.commands.samples.gust_rotation`) and, with p̂
 among the inputs, how much of the p̂ slopes the roll gust it predicts would hide
 (:func:`~aero_sysid.identification.uncertainty.roll_gust_attenuation`). With ``--out
 DIR``: ``DIR/quality.json`` (the same numbers) and ``DIR/states.png`` (the inputs and
@@ -14,7 +15,6 @@ coefficients against time), written atomically.
 """
 
 import argparse
-from dataclasses import replace
 import io
 import json
 import math
@@ -27,32 +27,26 @@ from aero_sysid.atomic_file import atomic_write_bytes, atomic_write_text
 from aero_sysid.commands.samples import (
     add_sampling_arguments,
     counters_text,
+    gust_rotation,
+    GUST_SCALE_NOTE,
     measured_note,
     measured_samples,
     offline_settings,
-    OfflineSettings,
     propulsion_note,
 )
-from aero_sysid.errors import BagError, ConfigError
+from aero_sysid.errors import ConfigError
 from aero_sysid.identification.uncertainty import roll_gust_attenuation, roll_gust_note
 from aero_sysid.messages.bagio import bag_topics
 from aero_sysid.messages.records import KINDS, NS_PER_S
-from aero_sysid.messages.topics import state_topics, topic_names, TopicNames
+from aero_sysid.messages.topics import state_topics, topic_names
 from aero_sysid.sampling.quality import (
     bag_span,
     Excitation,
     excitation,
-    MIN_SPREAD,
     stream_quality,
 )
 from aero_sysid.sampling.rates import topic_stamps
-from aero_sysid.sampling.samples import GUST_OF, SampleSet
-
-# Spread of a gust input over its rate's, measured on JSBSim's development aircraft (100 s
-# cards, realistic sensor noise): calm air 0.14-0.52 (the wind sensors' noise, lagged),
-# moderate turbulence 0.99-2.15. Printed with the figures, so a reader can place a flight.
-GUST_SCALE_NOTE = ("JSBSim: calm air 0.14-0.52, the wind sensors' noise; "
-                   'moderate turbulence 0.99-2.15')
+from aero_sysid.sampling.samples import SampleSet
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -76,35 +70,6 @@ def _excitation_json(e: Excitation) -> dict[str, Any]:
                    for j, name in enumerate(e.names)},
         'correlation': [[_finite(v) for v in row] for row in e.correlation],
         'condition_number': _finite(e.condition)}
-
-
-def gust_rotation(bag: Path, settings: OfflineSettings, args: argparse.Namespace,
-                  names: TopicNames) -> tuple[dict[str, float], str]:
-    """Spread of each rate input's rotational-gust input over the rate's, and why there is none.
-
-    For the inputs among ``settings``' that have one
-    (:data:`~aero_sysid.sampling.samples.GUST_OF`), whose gust input is not
-    already listed and that are excited (spread above
-    :data:`~aero_sysid.sampling.quality.MIN_SPREAD`): the bag is sampled once more with the
-    gust inputs added (they need its ``air_velocity`` topic), and both spreads come from those
-    samples. Large figures mean the damping terms see rates no gyro measures. Returns the
-    figures (gust input → ratio) and, when there are none, the reason ('' with figures).
-    """
-    if settings.sampler.use_air_velocity is False:
-        return {}, 'the file ignores air_velocity (sampler.air_velocity)'
-    inputs = settings.sampler.inputs
-    rates = [n for n in inputs if n in GUST_OF and GUST_OF[n] not in inputs]
-    if not rates:
-        return {}, 'no q_hat or r_hat input without its gust input'
-    sampler = replace(settings.sampler, inputs=tuple(rates) + tuple(GUST_OF[n] for n in rates))
-    try:
-        s = measured_samples(bag, replace(settings, sampler=sampler), args, names=names)
-    except BagError as exc:
-        return {}, f'not measured ({exc})'
-    spread = s.inputs.std(axis=0)
-    out = {GUST_OF[n]: float(spread[len(rates) + i] / spread[i])
-           for i, n in enumerate(rates) if spread[i] > MIN_SPREAD}
-    return out, '' if out else 'q_hat and r_hat are not excited'
 
 
 def _figure(samples: SampleSet, start_ns: int, path: Path) -> None:

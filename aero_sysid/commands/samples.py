@@ -22,7 +22,7 @@ from typing import Any, Optional
 import numpy as np
 
 from aero_sysid.atomic_file import atomic_write_text
-from aero_sysid.errors import ConfigError
+from aero_sysid.errors import BagError, ConfigError
 from aero_sysid.messages.topics import add_topic_arguments, topic_names, TopicNames
 from aero_sysid.parameters import (
     geometry_from,
@@ -33,12 +33,19 @@ from aero_sysid.parameters import (
     vehicle_from,
     VEHICLE_SPECS,
 )
-from aero_sysid.sampling.quality import bag_span, select_segments, time_windows
+from aero_sysid.sampling.quality import bag_span, MIN_SPREAD, select_segments, time_windows
 from aero_sysid.sampling.sampler import offline_config, sample_bag, SamplerConfig
-from aero_sysid.sampling.samples import FLAG_NAMES, SampleSet
+from aero_sysid.sampling.samples import FLAG_NAMES, GUST_OF, SampleSet
 from aero_sysid.sampling.vehicle import SensorGeometry, Vehicle
 
 NODE_NAME = 'sampler'    # the section the offline commands read, as the live sampler node does
+# Spread of a gust input over its rate's, measured on JSBSim's development aircraft (100 s
+# cards, realistic sensor noise): calm air 0.14-0.52 (the wind sensors' noise, lagged),
+# moderate turbulence 0.99-2.15. Printed with the figures, so a reader can place a flight;
+# above GUST_HINT (between the two) fit suggests listing the gust inputs.
+GUST_SCALE_NOTE = ("JSBSim: calm air 0.14-0.52, the wind sensors' noise; "
+                   'moderate turbulence 0.99-2.15')
+GUST_HINT = 0.75
 @dataclass(frozen=True)
 class OfflineSettings:
     """What an offline command samples with: vehicle, sampler settings, sensor geometry."""
@@ -106,6 +113,35 @@ def measured_samples(bag: Path, settings: OfflineSettings, args: argparse.Namesp
     samples = sample_bag(bag, settings.vehicle, settings.sampler, names=names,
                          counters=counters, geometry=settings.geometry)
     return select_segments(samples, windows, bag_span(bag), bag)
+
+
+def gust_rotation(bag: Path, settings: OfflineSettings, args: argparse.Namespace,
+                  names: TopicNames) -> tuple[dict[str, float], str]:
+    """Spread of each rate input's rotational-gust input over the rate's, and why there is none.
+
+    For the inputs among ``settings``' that have one
+    (:data:`~aero_sysid.sampling.samples.GUST_OF`), whose gust input is not
+    already listed and that are excited (spread above
+    :data:`~aero_sysid.sampling.quality.MIN_SPREAD`): the bag is sampled once more with the
+    gust inputs added (they need its ``air_velocity`` topic), and both spreads come from those
+    samples. Large figures mean the damping terms see rates no gyro measures. Returns the
+    figures (gust input → ratio) and, when there are none, the reason ('' with figures).
+    """
+    if settings.sampler.use_air_velocity is False:
+        return {}, 'the file ignores air_velocity (sampler.air_velocity)'
+    inputs = settings.sampler.inputs
+    rates = [n for n in inputs if n in GUST_OF and GUST_OF[n] not in inputs]
+    if not rates:
+        return {}, 'no q_hat or r_hat input without its gust input'
+    sampler = replace(settings.sampler, inputs=tuple(rates) + tuple(GUST_OF[n] for n in rates))
+    try:
+        s = measured_samples(bag, replace(settings, sampler=sampler), args, names=names)
+    except BagError as exc:
+        return {}, f'not measured ({exc})'
+    spread = s.inputs.std(axis=0)
+    out = {GUST_OF[n]: float(spread[len(rates) + i] / spread[i])
+           for i, n in enumerate(rates) if spread[i] > MIN_SPREAD}
+    return out, '' if out else 'q_hat and r_hat are not excited'
 
 
 def propulsion_note(samples: SampleSet) -> str:

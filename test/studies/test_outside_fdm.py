@@ -227,6 +227,15 @@ def test_the_roll_gusts_attenuation_is_predicted_where_the_airframe_feels_it(tmp
                      '--ensemble', '1', '--epochs', '50']) == 0
     printed = capsys.readouterr().out
     note = next(x for x in printed.splitlines() if 'predicts a roll gust' in x)
+    # The lateral axis set has no r_gust_hat: fit names it (its spread measured 1.41x r_hat's;
+    # the hint's threshold is 0.75, calm air's sensor noise at most 0.52). On the calm flight
+    # neither the hint nor the roll gust appears.
+    assert 'unless sampler.inputs lists r_gust_hat' in printed
+    assert cli.main(['fit', str(paths['calm']), '--vehicle', str(tmp_path / of.VEHICLE_FILE),
+                     '--axes', 'lateral', '--model', str(tmp_path / 'calm.pt'),
+                     '--ensemble', '1', '--epochs', '50']) == 0
+    calm = capsys.readouterr().out
+    assert "the air's own rotation" not in calm and 'predicts a roll gust' not in calm
     line = next(x for x in printed.splitlines() if x.strip().startswith('Cl/p_hat'))
     assert line.endswith('not identifiable'), line
     # inspect gives the same prediction before any fit (the lateral axes set in the file).
