@@ -56,7 +56,11 @@ def test_sigkill_during_checkpoint_writes_never_damages_the_checkpoint(tmp_path)
     base = random_model(HIDDEN, 'tanh', 3, seed=5)
     rng = np.random.default_rng(14)
     mid_write, versions = 0, []
-    for _ in range(6):
+    # At least 6 kills, and on until 3 of them landed inside a write (at most 20): on a busy
+    # machine a write may finish between seeing its temporary and the kill.
+    for attempt in range(20):
+        if attempt >= 6 and mid_write >= 3:
+            break
         seen = set(_temporaries(path))
         child = subprocess.Popen([sys.executable, '-c', CHILD, str(path)],
                                  stdout=subprocess.PIPE, text=True)
