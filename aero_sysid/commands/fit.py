@@ -19,7 +19,7 @@ from aero_sysid.commands.samples import (
     add_window_arguments,
     GUST_HINT,
     gust_rotation,
-    GUST_SCALE_NOTE,
+    gust_rotation_text,
     measured_note,
     measured_samples,
     offline_settings,
@@ -102,9 +102,7 @@ def run(args: argparse.Namespace) -> int:
         large = {g: v for g, v in gust_rotation(bag, settings, args, names)[0].items()
                  if v > GUST_HINT}
         if large:
-            figures = ', '.join(f'{g} {v:.2f}x' for g, v in large.items())
-            print(f"aero-sysid fit: {bag}: the air's own rotation from the measured wind, "
-                  f"spread over the rate's: {figures} ({GUST_SCALE_NOTE}): the damping "
+            print(f'aero-sysid fit: {bag}: {gust_rotation_text(large)}: the damping '
                   f'derivatives come out biased unless sampler.inputs lists '
                   f'{", ".join(large)} beside the rates (docs/interface.md)')
     print(f'aero-sysid fit: {propulsion_note(samples)}; {measured_note(samples)}')

@@ -28,7 +28,7 @@ from aero_sysid.commands.samples import (
     add_sampling_arguments,
     counters_text,
     gust_rotation,
-    GUST_SCALE_NOTE,
+    gust_rotation_text,
     measured_note,
     measured_samples,
     offline_settings,
@@ -134,10 +134,8 @@ def run(args: argparse.Namespace) -> int:
     gusts, why = ({}, 'no air_velocity topic') if 'air_velocity' not in kind_of.values() \
         else gust_rotation(args.bag, settings, args, names)
     if gusts:
-        figures = ', '.join(f'{g} {v:.2f}x' for g, v in gusts.items())
-        print(f"aero-sysid inspect: the air's own rotation from the measured wind, spread over "
-              f"the rate's: {figures} ({GUST_SCALE_NOTE}); in turbulence list them beside the "
-              'rates in sampler.inputs (docs/interface.md)')
+        print(f'aero-sysid inspect: {gust_rotation_text(gusts)}; in turbulence list them beside '
+              'the rates in sampler.inputs (docs/interface.md)')
     elif 'air_velocity' in kind_of.values():
         print(f"aero-sysid inspect: the air's own rotation: {why}")
     try:

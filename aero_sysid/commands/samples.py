@@ -144,6 +144,13 @@ def gust_rotation(bag: Path, settings: OfflineSettings, args: argparse.Namespace
     return out, '' if out else 'q_hat and r_hat are not excited'
 
 
+def gust_rotation_text(figures: dict[str, float]) -> str:
+    """The figures of :func:`gust_rotation` as the offline commands print them."""
+    listed = ', '.join(f'{g} {v:.2f}x' for g, v in figures.items())
+    return (f"the air's own rotation from the measured wind, spread over the rate's: {listed} "
+            f'({GUST_SCALE_NOTE})')
+
+
 def propulsion_note(samples: SampleSet) -> str:
     """Whether the coefficients are aerodynamic only or include propulsion (no thrust topic)."""
     flags = samples.flags if samples.flags is not None else np.zeros(len(samples), dtype=int)

@@ -199,8 +199,7 @@ def noise_model(model: AeroModel, samples: SampleSet) -> NoiseModel:
                                  s.coefficient_names, s.weights))
     mean, ols, _, disagree = _slope_check(model, s)
     slopes = ols.theta[:, 1:]                                             # β (n_out, n_in)
-    centred = s.inputs - s.inputs.mean(axis=0)
-    spread = centred.T @ centred / len(s)                                 # X̃ᵀX̃/N
+    spread = _spread(s)
     bias = -np.linalg.solve(spread, s.noise_variance()[:, None] * slopes.T).T
     gap = np.where(disagree, np.abs(mean - slopes), 0.0)
     gust, share, sigma_w = _roll_gust_bias(s, ols, spread)
@@ -229,14 +228,24 @@ def roll_gust_attenuation(samples: SampleSet) -> tuple[float, float]:
     Raises:
         ValueError: as :meth:`OlsModel.fit`.
     """
-    if (samples.roll_gust is None or 'p_hat' not in samples.input_names
-            or 'Cl' not in samples.coefficient_names):
+    if not _has_roll_gust(samples):          # no least-squares fit for nothing to say
         return 0.0, 0.0
     s = samples.subset(np.isfinite(samples.inputs).all(axis=1)
                        & np.isfinite(samples.coefficients).all(axis=1))
-    centred = s.inputs - s.inputs.mean(axis=0)
-    _, share, sigma_w = _roll_gust_bias(s, OlsModel.fit(s), centred.T @ centred / len(s))
+    _, share, sigma_w = _roll_gust_bias(s, OlsModel.fit(s), _spread(s))
     return share, sigma_w
+
+
+def _spread(s: SampleSet) -> np.ndarray:
+    """X̃ᵀX̃/N of the centred inputs (n_in, n_in)."""
+    centred = s.inputs - s.inputs.mean(axis=0)
+    return centred.T @ centred / len(s)
+
+
+def _has_roll_gust(s: SampleSet) -> bool:
+    """Whether ``s`` carries the roll-gust exposure, p̂ among its inputs and Cl among outputs."""
+    return (s.roll_gust is not None and 'p_hat' in s.input_names
+            and 'Cl' in s.coefficient_names)
 
 
 def _runs(stamps: np.ndarray) -> np.ndarray:
@@ -261,15 +270,17 @@ def _roll_gust_bias(s: SampleSet, ols: OlsModel,
     residual. No such f (the roll rate does not move with the gust, or the residual has no room
     for its moment): the flight contradicts the prediction and the bias is 0.
     """
-    exposure = s.roll_gust
-    if exposure is None or 'p_hat' not in s.input_names or 'Cl' not in s.coefficient_names:
+    if not _has_roll_gust(s):
         return None, 0.0, 0.0
+    assert s.roll_gust is not None
     p, roll = s.input_names.index('p_hat'), s.coefficient_names.index('Cl')
     slopes = ols.theta[:, 1:]
     u = np.linalg.solve(spread, np.eye(len(spread))[p])                  # Σ⁻¹ e_p
-    var_w = vertical_gust_variance(exposure, _runs(s.stamps))
+    u_p = float(u[p])
+    var_w = vertical_gust_variance(s.roll_gust, _runs(s.stamps))
     if var_w <= 0.0:                          # no wind measured, or a constant one
         return np.zeros_like(slopes), 0.0, 0.0
+    exposure = s.roll_gust[np.isfinite(s.roll_gust).all(axis=1)]   # once, for every share
     estimate = abs(float(slopes[roll, p]))
     residual = float(ols.residual_std[roll]) ** 2
     var_g = roll_gust_variance(exposure, var_w)
@@ -277,11 +288,11 @@ def _roll_gust_bias(s: SampleSet, ols: OlsModel,
 
     def explains(share: float) -> bool:       # both conditions at attenuation ``share``
         damping = estimate / (1.0 - share)
-        cov = roll_gust_covariance(exposure, damping, var_w) * float(u[p])
+        cov = roll_gust_covariance(exposure, damping, var_w) * u_p
         if not cov > 0.0:
             return False
         scale = share / cov
-        unexplained = damping ** 2 * scale * (var_g - scale * cov ** 2 / float(u[p]))
+        unexplained = damping ** 2 * scale * (var_g - scale * cov ** 2 / u_p)
         return low <= scale <= high and unexplained <= residual
 
     # f from 0.001 to 0.999, evenly in log(1 − f): the true damping |β̂| / (1 − f) spans
@@ -299,7 +310,7 @@ def _roll_gust_bias(s: SampleSet, ols: OlsModel,
             lo, hi = (mid, hi) if explains(mid) else (lo, mid)
         share = lo
     share = min(share, MAX_ROLL_GUST_SHARE)
-    gamma = share / float(u[p])
+    gamma = share / u_p
     return (np.abs(gamma * np.outer(slopes[:, p], u) / (1.0 - share)), share,
             math.sqrt(var_w))
 
