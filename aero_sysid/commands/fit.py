@@ -9,11 +9,15 @@ coefficients from :data:`~aero_sysid.sampling.samples.AXES`: longitudinal, later
 The model is written atomically; an existing ``OUT`` is kept unless ``--overwrite``. Where a
 bag's measured wind rotates the air beyond :data:`~.samples.GUST_HINT` of the body rate and
 the inputs lack that rate's gust input, ``fit`` says to list it (docs/interface.md).
+``--correct-roll-gust`` moves the slopes by the roll gust's predicted bias
+(:mod:`~aero_sysid.identification.roll_gust`) where the flight allows a correction.
 """
 
 import argparse
 from dataclasses import replace
 from pathlib import Path
+
+import numpy as np
 
 from aero_sysid.commands.samples import (
     add_window_arguments,
@@ -27,6 +31,7 @@ from aero_sysid.commands.samples import (
 )
 from aero_sysid.estimation.estimator import derivative_verdicts
 from aero_sysid.identification.checkpoint import check_model_output, save_model
+from aero_sysid.identification.model import AeroModel
 from aero_sysid.identification.training import fit_model, TrainingConfig
 from aero_sysid.identification.training_parameters import training_config_from, TRAINING_SPECS
 from aero_sysid.identification.uncertainty import (
@@ -51,6 +56,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='ROS 2 parameter file (vehicle block, sampler/trainer sections)')
     parser.add_argument('--model', type=Path, required=True, help='output checkpoint file')
     parser.add_argument('--overwrite', action='store_true', help='replace an existing model')
+    parser.add_argument('--correct-roll-gust', action='store_true',
+                        help='move the slopes by the bias the roll gust predicted from the '
+                             'measured vertical gust puts on them, where it is below the cap '
+                             '(otherwise the σ carries it; docs/results.md)')
     parser.add_argument('--axes', choices=tuple(AXES),
                         help='axis set of inputs and coefficients (default: the sampler '
                         'section, i.e. sampler.axes or sampler.inputs/coefficients)')
@@ -74,6 +83,15 @@ def _input_name(name: str) -> str:
         raise argparse.ArgumentTypeError(
             f'unknown input {name!r}; one of {", ".join(MODEL_INPUTS)}')
     return name
+
+
+def _moved_slopes(before: AeroModel, after: AeroModel, samples: SampleSet) -> str:
+    """The p̂ slopes of ``before`` → ``after`` at the samples' median inputs, one phrase."""
+    median = np.median(samples.select(before.input_names).inputs, axis=0)
+    p = before.input_names.index('p_hat')
+    was, now = before.evaluate_one(median)[1][:, p], after.evaluate_one(median)[1][:, p]
+    return ', '.join(f'{c}/p_hat {a:+.4g} → {b:+.4g}'
+                     for c, a, b in zip(before.output_names, was, now) if a != b)
 
 
 def training_config(args: argparse.Namespace) -> TrainingConfig:
@@ -110,13 +128,20 @@ def run(args: argparse.Namespace) -> int:
           f'{"x".join(map(str, config.hidden))} x{config.ensemble} on '
           f'{", ".join(samples.coefficient_names)} over {", ".join(samples.input_names)}')
     model, report = fit_model(samples, config)
+    fitted = model
     try:   # the noise model behind every estimate's σ (see identification/uncertainty.py)
-        model = with_uncertainty(model, samples)
+        model = with_uncertainty(model, samples, correct_roll_gust=args.correct_roll_gust)
     except ValueError as exc:
         print(f'aero-sysid fit: no uncertainty model ({exc}); estimates will carry σ = NaN')
     noise = NoiseModel.from_model(model)
     if noise is not None and noise.roll_gust_note():
         print(f'aero-sysid fit: {noise.roll_gust_note()}')
+    if noise is not None and noise.roll_gust_corrected:
+        print(f'aero-sysid fit: roll-gust correction at the median condition: '
+              f'{_moved_slopes(fitted, model, samples)}')
+    elif args.correct_roll_gust:
+        print('aero-sysid fit: no roll-gust correction (no roll gust predicted, or one that '
+              'hides the damping beyond the cap)')
     # Recorded for replay and the estimator, which warn when their vehicle differs; save_model
     # refuses (writes nothing) a model that would not load.
     save_model(model.with_metadata(vehicle=vehicle.to_parameters()), args.model)

@@ -9,7 +9,7 @@ the condition number of the regressors and which inputs' derivatives the flight 
 own rotation is beside the body rates the inputs hold
 (:func:`~aero_sysid.commands.samples.gust_rotation`) and, with p̂
 among the inputs, how much of the p̂ slopes the roll gust it predicts would hide
-(:func:`~aero_sysid.identification.uncertainty.roll_gust_attenuation`). With ``--out
+(:func:`~aero_sysid.identification.roll_gust.roll_gust_bias`). With ``--out
 DIR``: ``DIR/quality.json`` (the same numbers) and ``DIR/states.png`` (the inputs and
 coefficients against time), written atomically.
 """
@@ -35,7 +35,7 @@ from aero_sysid.commands.samples import (
     propulsion_note,
 )
 from aero_sysid.errors import ConfigError
-from aero_sysid.identification.uncertainty import roll_gust_attenuation, roll_gust_note
+from aero_sysid.identification.roll_gust import roll_gust_bias
 from aero_sysid.messages.bagio import bag_topics
 from aero_sysid.messages.records import KINDS, NS_PER_S
 from aero_sysid.messages.topics import state_topics, topic_names
@@ -139,12 +139,13 @@ def run(args: argparse.Namespace) -> int:
     elif 'air_velocity' in kind_of.values():
         print(f"aero-sysid inspect: the air's own rotation: {why}")
     try:
-        share, sigma_w = roll_gust_attenuation(samples)
+        gust = roll_gust_bias(samples)
     except ValueError as exc:        # least squares cannot fit these samples: nothing to say
-        share, sigma_w = 0.0, 0.0
+        gust = None
         print(f'aero-sysid inspect: no roll-gust prediction ({exc})')
-    if share > 0.0:
-        print(f'aero-sysid inspect: {roll_gust_note(share, sigma_w)}')
+    share, sigma_w = (0.0, 0.0) if gust is None else (gust.share, gust.vertical_gust_std)
+    if gust is not None and gust.share > 0.0:
+        print(f'aero-sysid inspect: {gust.note()}')
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
         report = {'bag': str(args.bag), 'span_s': [start_ns / NS_PER_S, end_ns / NS_PER_S],

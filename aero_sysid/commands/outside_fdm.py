@@ -50,6 +50,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='add the rotational-gust inputs of the measured wind (q_gust_hat, '
                              'r_gust_hat) beside q_hat and r_hat: auto (default) when the '
                              'training flights are turbulent')
+    parser.add_argument('--correct-roll-gust', action='store_true',
+                        help="move both models' slopes by the roll gust's predicted bias "
+                             '(as fit --correct-roll-gust)')
     parser.add_argument('--calibration', action='store_true',
                         help='also fly a turbulent check flight and score the coverage of the '
                              "networks' 90%% intervals on it and on the calm flight")
@@ -64,7 +67,8 @@ def run(args: argparse.Namespace) -> int:
                          guard=args.guard, alpha_dot=args.alpha_dot,
                          calibration=args.calibration,
                          training_turbulence=args.training_turbulence,
-                         gust_inputs={'auto': None, 'on': True, 'off': False}[args.gust_inputs])
+                         gust_inputs={'auto': None, 'on': True, 'off': False}[args.gust_inputs],
+                         roll_gust_correction=args.correct_roll_gust)
 
     def progress(line: str) -> None:
         print(f'outside-fdm: {line}', flush=True)

@@ -103,6 +103,17 @@ class OlsModel:
         return {c: dict(zip(self.parameter_names, map(float, np.sqrt(np.diag(cov)))))
                 for c, cov in zip(self.output_names, self.covariance)}
 
+    def shifted(self, shift: np.ndarray, centre: np.ndarray) -> 'OlsModel':
+        """The model plus shift (x − centre): the slopes moved by ``shift`` (n_out, n_in).
+
+        The coefficients at ``centre`` (n_in,) are unchanged; covariance and residuals are kept.
+        """
+        theta = self.theta.copy()
+        theta[:, 1:] += shift
+        theta[:, 0] -= shift @ centre
+        return OlsModel(self.input_names, self.output_names, theta, self.covariance,
+                        self.residual_std)
+
     def predict(self, x: np.ndarray) -> np.ndarray:
         """Coefficients (N, n_out) at inputs x (N, n_in)."""
         x = np.asarray(x, dtype=float)

@@ -267,6 +267,30 @@ class AeroModel:
         other.config = replace(self.config, metadata={**self.config.metadata, **items})
         return other
 
+    def with_linear_shift(self, shift: np.ndarray, centre: np.ndarray) -> 'AeroModel':
+        """The model plus shift (x − centre): every slope moved by ``shift`` (n_out, n_in).
+
+        The coefficients at ``centre`` (n_in,) are unchanged; the change lives in each member's
+        linear path and output bias, so the estimator, replay and checkpoints carry it as they
+        carry any weights.
+
+        Raises:
+            ValueError: the model has no linear path, or the shapes do not fit.
+        """
+        cfg, s = self.config, self._state
+        shift, centre = np.asarray(shift, dtype=float), np.asarray(centre, dtype=float)
+        if not cfg.linear_path:
+            raise ValueError('a linear shift needs a model with a linear path')
+        if shift.shape != (len(cfg.output_names), self._n_in) or centre.shape != (self._n_in,):
+            raise ValueError(f'shift must be {(len(cfg.output_names), self._n_in)} and centre '
+                             f'({self._n_in},), got {shift.shape} and {centre.shape}')
+        sd_y = cfg.output_scaler.scale
+        last = f'biases.{len(cfg.hidden)}'
+        state = dict(s)
+        state['linear'] = s['linear'] + shift * cfg.input_scaler.scale / sd_y[:, None]
+        state[last] = s[last] + shift @ (cfg.input_scaler.mean - centre) / sd_y
+        return AeroModel(cfg, state)
+
     def state_dict(self) -> dict[str, torch.Tensor]:
         """The weights as float64 tensors keyed like EnsembleMLP's state dict (copies)."""
         return {k: torch.from_numpy(v.copy()) for k, v in self._state.items()}

@@ -28,17 +28,12 @@ Its parts, added as variances:
   trade one slope for another), or that it is nonlinear (then OLS is the one that is wrong,
   and the σ is conservative). Measured on JSBSim's pa28 fitted on a calm-air card: network
   CL_α 0.28 against a truth of 5.9, σ 0.2 without this term, 2.9 with it (flagged).
-- The roll gust (derivatives only): the damping acts on the rate relative to the air, and the
-  gyro's p̂ includes the airframe's response to the roll gust p̂_g, which no input measures
-  (:mod:`~aero_sysid.sampling.gusts`). Least squares then estimates β̂ = (I − γ Σ⁻¹ e_p e_pᵀ) β
-  for every coefficient's slopes β (Σ = X̃ᵀX̃/N, e_p the p̂ column, γ = cov(p̂, p̂_g) predicted
-  from the measured vertical gust): the p̂ slope shrinks by f = γ (Σ⁻¹)_pp and the slopes
-  correlated with p̂ move with it. By Sherman–Morrison the bias is
-  β̂ − β = −γ Σ⁻¹ e_p β̂_p / (1 − f); γ depends on the true Cl_p̂, so f is solved from β̂
-  and Cl's residual, which must have room for the gust's moment (:func:`_roll_gust_bias`; at
-  most :data:`MAX_ROLL_GUST_SHARE`, which leaves σ = 9 |β̂| on a p̂ slope the gust hides
-  entirely), and |bias| is added as one more standard deviation.
-  Samples without a measured wind (no ``air_velocity``) or in calm air give 0.
+- The roll gust (derivatives only): the bias the roll gust no gyro sees puts on the slopes of
+  least squares (:mod:`~aero_sysid.identification.roll_gust`): the shift at the largest
+  attenuation the flight allows, |shift|, is added as one more standard deviation. With
+  ``correct_roll_gust`` (:func:`with_uncertainty`) the model's slopes are moved by that shift
+  instead, and half the range of shifts the flight allows is the σ. Samples without a measured
+  wind (no ``air_velocity``) or in calm air give 0.
 
 The noise model is computed once from the training samples (:func:`with_uncertainty`) and kept
 in the model's metadata under :data:`METADATA_KEY`, so it travels in the checkpoint (inside the
@@ -46,7 +41,7 @@ config, beside the weights' digest). A model without it (an old checkpoint, an o
 gets σ = NaN: no number is better than one that was not measured.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import math
 from typing import Any, Mapping, Optional
 
@@ -59,11 +54,7 @@ from aero_sysid.identification.forward_mode import (
     stack_members,
 )
 from aero_sysid.identification.model import AeroModel
-from aero_sysid.sampling.gusts import (
-    roll_gust_covariance,
-    roll_gust_variance,
-    vertical_gust_variance,
-)
+from aero_sysid.identification.roll_gust import roll_gust_note, RollGustBias, solve
 from aero_sysid.sampling.samples import SampleSet
 
 METADATA_KEY = 'uncertainty'
@@ -81,7 +72,9 @@ class NoiseModel:
     network and OLS agree; all 0 in a noise model written before the term existed);
     ``roll_gust`` (n_out, n_in): the roll gust's bias of each slope (None: none measured);
     ``roll_gust_share``: f, the predicted attenuation of the p̂ slopes; ``vertical_gust_std``:
-    σ_w (m/s) of the training samples' measured vertical wind.
+    σ_w (m/s) of the training samples' measured vertical wind; ``roll_gust_corrected``: the
+    model's slopes were moved by the roll gust's shift, and ``roll_gust`` is that correction's
+    σ (:func:`with_uncertainty`).
     """
 
     covariance: np.ndarray
@@ -92,6 +85,7 @@ class NoiseModel:
     roll_gust: Optional[np.ndarray] = None
     roll_gust_share: float = 0.0
     vertical_gust_std: float = 0.0
+    roll_gust_corrected: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able form (stored in the model's metadata)."""
@@ -101,7 +95,8 @@ class NoiseModel:
                'disagreement': self.disagreement.tolist()}
         if self.roll_gust is not None:
             out.update(roll_gust=self.roll_gust.tolist(), roll_gust_share=self.roll_gust_share,
-                       vertical_gust_std=self.vertical_gust_std)
+                       vertical_gust_std=self.vertical_gust_std,
+                       roll_gust_corrected=self.roll_gust_corrected)
         return out
 
     @classmethod
@@ -121,17 +116,19 @@ class NoiseModel:
                     else np.asarray(d['roll_gust'], dtype=float))
             share = float(d.get('roll_gust_share', 0.0))
             sigma_w = float(d.get('vertical_gust_std', 0.0))
+            corrected = bool(d.get('roll_gust_corrected', False))
         except (KeyError, TypeError, ValueError):
             return None
         if (cov.shape != (n_out, n_in + 1, n_in + 1) or std.shape != (n_out,)
                 or bias.shape != (n_out, n_in) or gap.shape != (n_out, n_in)
                 or (gust is not None and gust.shape != (n_out, n_in))):
             return None
-        return cls(cov, std, bias, count, gap, gust, share, sigma_w)
+        return cls(cov, std, bias, count, gap, gust, share, sigma_w, corrected)
 
     def roll_gust_note(self) -> str:
         """One line on the roll gust's predicted attenuation of the p̂ slopes ('' for none)."""
-        return roll_gust_note(self.roll_gust_share, self.vertical_gust_std)
+        return roll_gust_note(self.roll_gust_share, self.vertical_gust_std,
+                              corrected=self.roll_gust_corrected)
 
     def derivative_variance(self) -> np.ndarray:
         """The floor's variance of every derivative (n_out, n_in): Cramér–Rao and the biases²."""
@@ -148,16 +145,6 @@ class NoiseModel:
 # stall flights 47-550 % (OLS is the one that is wrong there).
 Z_DISAGREE = 3.0
 REL_DISAGREE = 0.25
-# The largest roll-gust attenuation f the bias term solves for: at f → 1 the gust hides the
-# p̂ slope entirely (predicted 1.25 for JSBSim's c310, whose OLS Cl_p̂ is 99 % low), and the
-# σ it leaves, f / (1 − f) = 9 times the estimate, marks the slope not identifiable.
-MAX_ROLL_GUST_SHARE = 0.9
-# How far the roll gust may be from its Dryden prediction (a factor λ on var(p̂_g)). Measured:
-# σ_p predicted from the measured σ_w at 0.86-0.92 of JSBSim's, and the attenuation predicted
-# with the true damping at 0.75-1.27 of JSBSim's on the four aircraft whose tables feel the
-# roll gust (docs/results.md): a factor 2 either way holds that with margin. JSBSim's pa28,
-# whose tables ignore the roll gust, would need λ below 0.06.
-ROLL_GUST_SCALES = (0.5, 2.0)
 
 
 def _slope_check(model: AeroModel,
@@ -184,140 +171,45 @@ def _model_samples(model: AeroModel, samples: SampleSet) -> SampleSet:
     return s.subset(np.isfinite(s.inputs).all(axis=1) & np.isfinite(s.coefficients).all(axis=1))
 
 
-def noise_model(model: AeroModel, samples: SampleSet) -> NoiseModel:
-    """The noise model of ``model`` from its training ``samples`` (time-ordered, sampler rate).
-
-    Rows with a non-finite value are dropped, as training drops them.
-
-    Raises:
-        ValueError: as :meth:`OlsModel.fit` (too few samples, non-finite values, collinear
-            inputs), or the samples are not the model's inputs and coefficients.
-    """
-    s = _model_samples(model, samples)
+def _noise_model(model: AeroModel,
+                 s: SampleSet) -> tuple[NoiseModel, Optional[RollGustBias]]:
+    """The noise model of ``model`` on its finite training samples ``s``, and the roll gust's."""
     residuals = s.coefficients - model.predict(s.inputs)
     fit = OlsModel.fit(SampleSet(s.stamps, s.inputs, residuals, s.input_names,
                                  s.coefficient_names, s.weights))
     mean, ols, _, disagree = _slope_check(model, s)
     slopes = ols.theta[:, 1:]                                             # β (n_out, n_in)
-    spread = _spread(s)
+    spread = s.input_spread()
     bias = -np.linalg.solve(spread, s.noise_variance()[:, None] * slopes.T).T
     gap = np.where(disagree, np.abs(mean - slopes), 0.0)
-    gust, share, sigma_w = _roll_gust_bias(s, ols, spread)
-    return NoiseModel(fit.covariance, fit.residual_std, bias, len(s), gap, gust, share, sigma_w)
+    gust = solve(s, ols, spread)
+    noise = NoiseModel(fit.covariance, fit.residual_std, bias, len(s), gap)
+    if gust is None:
+        return noise, None
+    return replace(noise, roll_gust=np.abs(gust.shift), roll_gust_share=gust.share,
+                   vertical_gust_std=gust.vertical_gust_std), gust
 
 
-def roll_gust_note(share: float, sigma_w: float) -> str:
-    """One line on a predicted roll-gust attenuation ``share`` of the p̂ slopes ('' for none)."""
-    if not share > 0.0:
-        return ''
-    if share >= MAX_ROLL_GUST_SHARE:
-        hidden = (f"at least {share:.0%} of the p_hat slopes (the airframe's Cl/p_hat is more "
-                  f'than {1 / (1 - share):.0f} times what this flight shows')
-    else:
-        hidden = (f"{share:.0%} of the p_hat slopes (the airframe's Cl/p_hat is about "
-                  f'{1 / (1 - share):.2g} times what this flight shows')
-    return (f'the measured vertical gust (σ_w {sigma_w:.2g} m/s) predicts a roll gust the gyro '
-            f'cannot see, which hides {hidden}; the σ carries the bias)')
+def with_uncertainty(model: AeroModel, samples: SampleSet, *,
+                     correct_roll_gust: bool = False) -> AeroModel:
+    """``model`` with the noise model of its training ``samples`` in its metadata.
 
-
-def roll_gust_attenuation(samples: SampleSet) -> tuple[float, float]:
-    """The predicted roll-gust attenuation f of the p̂ slopes of least squares on ``samples``, σ_w.
-
-    (0, 0) where the samples carry no roll-gust exposure, p̂ or Cl (see the module docstring).
+    ``samples``: time-ordered, at the sampler's rate; rows with a non-finite value are dropped,
+    as training drops them. ``correct_roll_gust``: where the samples predict a roll-gust
+    attenuation below the cap (:attr:`RollGustBias.correctable`), move the model's slopes by
+    the roll gust's shift (:meth:`AeroModel.with_linear_shift`, about the samples' mean
+    inputs) and keep half the range of shifts the flight allows as that term's σ (the module
+    docstring).
 
     Raises:
-        ValueError: as :meth:`OlsModel.fit`.
+        ValueError: as :meth:`OlsModel.fit` (too few samples, non-finite values, collinear
+            inputs), or the samples are not the model's inputs and coefficients.
     """
-    if not _has_roll_gust(samples):          # no least-squares fit for nothing to say
-        return 0.0, 0.0
-    s = samples.subset(np.isfinite(samples.inputs).all(axis=1)
-                       & np.isfinite(samples.coefficients).all(axis=1))
-    _, share, sigma_w = _roll_gust_bias(s, OlsModel.fit(s), _spread(s))
-    return share, sigma_w
-
-
-def _spread(s: SampleSet) -> np.ndarray:
-    """X̃ᵀX̃/N of the centred inputs (n_in, n_in)."""
-    centred = s.inputs - s.inputs.mean(axis=0)
-    return centred.T @ centred / len(s)
-
-
-def _has_roll_gust(s: SampleSet) -> bool:
-    """Whether ``s`` carries the roll-gust exposure, p̂ among its inputs and Cl among outputs."""
-    return (s.roll_gust is not None and 'p_hat' in s.input_names
-            and 'Cl' in s.coefficient_names)
-
-
-def _runs(stamps: np.ndarray) -> np.ndarray:
-    """(N,) run labels: a new run where the stamps step back or by more than a second (joins)."""
-    step = np.diff(stamps)
-    return np.concatenate([[0], np.cumsum((step <= 0.0) | (step > 1.0))])
-
-
-def _roll_gust_bias(s: SampleSet, ols: OlsModel,
-                    spread: np.ndarray) -> tuple[Optional[np.ndarray], float, float]:
-    """The roll gust's slope bias (n_out, n_in), its share f and σ_w (see the module docstring).
-
-    ``ols``: least squares on ``s``; ``spread``: X̃ᵀX̃/N. (None, 0, 0) where ``s`` carries no
-    exposure, p̂ is not an input or Cl not a coefficient.
-
-    The attenuation f and the true damping |β̂_p| / (1 − f) must explain the flight twice: f =
-    λ γ (Σ⁻¹)_pp, with the predicted roll gust's variance scaled by λ (the Dryden prediction's
-    own error, :data:`ROLL_GUST_SCALES`), and the gust's moment the regressors cannot take up,
-    β_p² (λ var(p̂_g) − λ² γ² (Σ⁻¹)_pp), must fit in Cl's least-squares residual variance (with
-    no label noise at all it is that residual). f is the largest attenuation that does both:
-    conservative where the labels are noisy, about the truth where the gust dominates the
-    residual. No such f (the roll rate does not move with the gust, or the residual has no room
-    for its moment): the flight contradicts the prediction and the bias is 0.
-    """
-    if not _has_roll_gust(s):
-        return None, 0.0, 0.0
-    assert s.roll_gust is not None
-    p, roll = s.input_names.index('p_hat'), s.coefficient_names.index('Cl')
-    slopes = ols.theta[:, 1:]
-    u = np.linalg.solve(spread, np.eye(len(spread))[p])                  # Σ⁻¹ e_p
-    u_p = float(u[p])
-    var_w = vertical_gust_variance(s.roll_gust, _runs(s.stamps))
-    if var_w <= 0.0:                          # no wind measured, or a constant one
-        return np.zeros_like(slopes), 0.0, 0.0
-    exposure = s.roll_gust[np.isfinite(s.roll_gust).all(axis=1)]   # once, for every share
-    estimate = abs(float(slopes[roll, p]))
-    residual = float(ols.residual_std[roll]) ** 2
-    var_g = roll_gust_variance(exposure, var_w)
-    low, high = ROLL_GUST_SCALES
-
-    def explains(share: float) -> bool:       # both conditions at attenuation ``share``
-        damping = estimate / (1.0 - share)
-        cov = roll_gust_covariance(exposure, damping, var_w) * u_p
-        if not cov > 0.0:
-            return False
-        scale = share / cov
-        unexplained = damping ** 2 * scale * (var_g - scale * cov ** 2 / u_p)
-        return low <= scale <= high and unexplained <= residual
-
-    # f from 0.001 to 0.999, evenly in log(1 − f): the true damping |β̂| / (1 − f) spans
-    # three decades, and a gust that hides nearly all of it (JSBSim's c310: 0.99) is found.
-    grid = 1.0 - np.geomspace(0.999, 0.001, 121)
-    ok = np.flatnonzero([explains(f) for f in grid])
-    if not len(ok):                           # the data contradict the predicted gust
-        return np.zeros_like(slopes), 0.0, math.sqrt(var_w)
-    i = int(ok[-1])
-    share = float(grid[i])
-    if i < len(grid) - 1 and share < MAX_ROLL_GUST_SHARE:   # bisect to the edge above it
-        lo, hi = share, float(grid[i + 1])
-        while hi - lo > 1e-9:
-            mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if explains(mid) else (lo, mid)
-        share = lo
-    share = min(share, MAX_ROLL_GUST_SHARE)
-    gamma = share / u_p
-    return (np.abs(gamma * np.outer(slopes[:, p], u) / (1.0 - share)), share,
-            math.sqrt(var_w))
-
-
-def with_uncertainty(model: AeroModel, samples: SampleSet) -> AeroModel:
-    """``model`` with the noise model of its training ``samples`` in its metadata."""
-    return model.with_metadata(**{METADATA_KEY: noise_model(model, samples).to_dict()})
+    noise, gust = _noise_model(model, _model_samples(model, samples))
+    if correct_roll_gust and gust is not None and gust.correctable:
+        model = model.with_linear_shift(gust.shift, gust.centre)
+        noise = replace(noise, roll_gust=gust.range_std, roll_gust_corrected=True)
+    return model.with_metadata(**{METADATA_KEY: noise.to_dict()})
 
 
 class UncertainModel:

@@ -126,6 +126,11 @@ class SampleSet:
             return np.asarray(self.input_noise, dtype=float)
         return measured_noise_variance(self.inputs)
 
+    def input_spread(self) -> np.ndarray:
+        """X̃ᵀX̃/N (n_in, n_in) of the centred inputs, in their units' products."""
+        centred = self.inputs - self.inputs.mean(axis=0)
+        return centred.T @ centred / len(self)
+
     def subset(self, index: np.ndarray) -> 'SampleSet':
         """The samples at a boolean mask or integer index array."""
         return replace(self, stamps=self.stamps[index], inputs=self.inputs[index],

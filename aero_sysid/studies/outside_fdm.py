@@ -30,6 +30,11 @@ also has its σ scored (:func:`~aero_sysid.studies.calibration.calibrate_flight`
 ±1.645σ and half-width / median error per derivative, against the same reference and on the same
 α < 10° samples as the derivative errors) on the :data:`CALIBRATION_CHECKS`: ``calm`` (clean)
 and ``turbulent`` (:data:`TURBULENT`: the ``train`` conditions on another card).
+
+With ``StudyConfig.roll_gust_correction`` both models' slopes are moved by the roll gust's
+predicted bias where the flight allows it (:mod:`~aero_sysid.identification.roll_gust`; the
+network through ``with_uncertainty(..., correct_roll_gust=True)``, OLS by the same shift), and
+the calibration scores the corrected network with its correction's σ.
 """
 
 from dataclasses import dataclass, field, replace
@@ -48,6 +53,7 @@ from aero_sysid.commands.samples import offline_settings, OfflineSettings
 from aero_sysid.errors import BagError, ConfigError
 from aero_sysid.identification.baselines import OlsModel
 from aero_sysid.identification.model import AeroModel
+from aero_sysid.identification.roll_gust import roll_gust_bias
 from aero_sysid.identification.training import fit_model, linear_inputs, TrainingConfig
 from aero_sysid.identification.uncertainty import with_uncertainty
 from aero_sysid.sampling.sampler import sample_bag
@@ -137,8 +143,8 @@ GROUPS = {
     # group (MLP α, V) lost 3 figures there that the kinematic set does not (c310 CL 1.08x,
     # 737 Cm 1.03x, Cm_q̂ 1.00x), so q̂ stays in its MLP.
     'lateral': Group(('alpha', 'beta', 'p_hat', 'r_hat', 'aileron', 'rudder'), ('CY', 'Cl', 'Cn'),
-                     (('Cl', 'p_hat'), ('Cl', 'aileron'), ('Cn', 'r_hat'), ('Cn', 'beta'),
-                      ('Cn', 'rudder')), mlp_inputs=('alpha', 'beta')),
+                     (('Cl', 'p_hat'), ('Cl', 'beta'), ('Cl', 'aileron'), ('Cn', 'r_hat'),
+                      ('Cn', 'beta'), ('Cn', 'rudder')), mlp_inputs=('alpha', 'beta')),
 }
 # The rate of each group its rotational-gust input (GUST_OF) goes beside (the air's rotation
 # the gyro's rate misses). Measured (moderate turbulence, seeds 0-2, against the same study
@@ -185,6 +191,7 @@ class StudyConfig:
     calibration: bool = False
     training_turbulence: str = 'moderate'
     gust_inputs: Optional[bool] = None
+    roll_gust_correction: bool = False
 
     def __post_init__(self) -> None:
         if self.guard not in ('flight', 'blocks'):
@@ -235,6 +242,7 @@ class StudyConfig:
                 'alpha_dot': self.alpha_dot, 'calibration': self.calibration,
                 'training_turbulence': self.training_turbulence,
                 'gust_inputs': self.uses_gust_inputs,
+                'roll_gust_correction': self.roll_gust_correction,
                 'mlp_inputs': {n: self.group(n).mlp_names(self.training) for n in GROUPS},
                 'flights': {n: vars(s) for n, s in self.flights.items()}}
 
@@ -369,10 +377,9 @@ class Calibration:
     derivatives: tuple[DerivativeCalibration, ...]
 
 
-def calibration_figures(aircraft: str, group: str, seed: int, network: AeroModel,
-                        samples: SampleSet, checks: dict[str, Flight]) -> list[Calibration]:
-    """Score ``network``, given the noise model of its training ``samples``, on each check."""
-    model = with_uncertainty(network, samples)
+def calibration_figures(aircraft: str, group: str, seed: int, model: AeroModel,
+                        checks: dict[str, Flight]) -> list[Calibration]:
+    """Score ``model``, carrying the noise model of its training samples, on each check."""
     return [Calibration(aircraft, group, seed, name, *calibrate_flight(model, flight))
             for name, flight in checks.items()]
 
@@ -399,16 +406,21 @@ def run_aircraft(aircraft: str, folder: Path, config: StudyConfig, *,
         checks = ({c: check_flight(paths[f], settings, group)
                    for c, f in CALIBRATION_CHECKS.items()} if config.calibration else {})
         ols = OlsModel.fit(samples)
+        gust = roll_gust_bias(samples) if config.roll_gust_correction else None
+        if gust is not None and gust.correctable:
+            ols = ols.shifted(gust.shift, gust.centre)
         for seed in config.seeds:
             training = replace(group.training(config.training), seed=seed)
             start = time.perf_counter()
             network, report = fit_model(samples, training, validation=validation)
             seconds = time.perf_counter() - start
             best, _ = fit_model(perfect, training)
+            network = with_uncertainty(network, samples,
+                                       correct_roll_gust=config.roll_gust_correction)
             main = evaluate(Fit(network, ols, report, len(samples)), check)
             ideal = evaluate(Fit(best, ols, report, len(perfect)), check)
             out += figures(aircraft, name, seed, main, ideal)
-            calibration += calibration_figures(aircraft, name, seed, network, samples, checks)
+            calibration += calibration_figures(aircraft, name, seed, network, checks)
             timing.setdefault(name, []).append(
                 {'seed': seed, 'fit_s': seconds, 'samples': len(samples),
                  'epochs': report.epochs, 'ols_kept': list(report.fallback_outputs)})

@@ -6,18 +6,16 @@ squares on the gyro's p̂ comes out low. The noise model, given only the vertica
 the flight's exposure factors and its own residual, must predict that bias (on Cl_p̂ and on the
 aileron slope that moves with it) as the simulation measures it, stay conservative with noisy
 labels, flag the slope when the gust hides most of it, and add nothing in calm air or where
-the airframe does not feel the gust.
+the airframe does not feel the gust. Asked to correct, it must move the slopes to the truth
+where the gust dominates Cl's residual, and keep σ over the truth where it does not.
 """
 
 import numpy as np
 
 from aero_sysid.estimation.estimator import derivative_verdicts
 from aero_sysid.identification.baselines import OlsModel
-from aero_sysid.identification.uncertainty import (
-    MAX_ROLL_GUST_SHARE,
-    NoiseModel,
-    with_uncertainty,
-)
+from aero_sysid.identification.roll_gust import MAX_ROLL_GUST_SHARE
+from aero_sysid.identification.uncertainty import NoiseModel, UncertainModel, with_uncertainty
 from aero_sysid.sampling.gusts import ROLL_BREAK, roll_gust_exposure, ROLL_STD
 from aero_sysid.sampling.samples import SampleSet
 from aero_sysid.sampling.vehicle import Vehicle
@@ -111,6 +109,50 @@ def test_the_residual_tells_the_true_attenuation_where_the_estimate_allows_two()
         assert abs(noise.roll_gust_share - truth) < 0.05, (sigma_w, gain)
 
 
+def _corrected(flight: SampleSet) -> tuple[NoiseModel, np.ndarray, np.ndarray, np.ndarray]:
+    """The corrected OLS model's noise model, slopes, σ of the slopes and the model itself."""
+    ols = OlsModel.fit(flight)
+    model = linear_model(ols.theta[:, 1:], ols.theta[:, 0], flight.inputs,
+                          (flight.input_names, flight.coefficient_names))
+    corrected = with_uncertainty(model, flight, correct_roll_gust=True)
+    noise = NoiseModel.from_model(corrected)
+    assert noise is not None
+    _, jac, _, std = UncertainModel(corrected).evaluate(flight.inputs[:1])
+    centre = flight.inputs.mean(axis=0, keepdims=True)
+    np.testing.assert_allclose(corrected.predict(centre), model.predict(centre), rtol=1e-12)
+    return noise, jac[0, 0], std[0, 0], ols.theta[0, 1:]
+
+
+def test_the_correction_recovers_the_slopes_where_the_gust_fills_the_residual():
+    # Exact labels: the residual is the gust's moment, the largest attenuation it allows is the
+    # truth (above: within 0.05), and the slopes moved by the Sherman-Morrison shift come back
+    # to the truth: measured within 1.8 % (Cl_p̂) and 3.8 % (Cl_δa) on the three flights, from
+    # OLS's 37-82 % low. 6 % allows f's own sampling error (0.02 in f is 6 % of 1/(1 - f) at
+    # f 0.68); without the 1/(1 - f) the moderate flight's Cl_p̂ would be 23 % low.
+    truth = np.array([CL_P, CL_DA])
+    for sigma_w, gain in ((1.0, 6.0), (3.0, 6.0), (3.0, 1.0)):
+        flight, _ = _flight(sigma_w=sigma_w, damping_gain=gain)
+        noise, slopes, _, ols = _corrected(flight)
+        assert noise.roll_gust_corrected
+        assert ols[0] - CL_P > 0.3 * abs(CL_P)           # OLS's Cl_p̂ far off
+        np.testing.assert_allclose(slopes, truth, rtol=0.06)
+
+
+def test_with_noisy_labels_the_correction_overshoots_inside_its_sigma():
+    # Label noise as large as the gust's moment: the residual no longer bounds f, the largest
+    # f overshoots (measured: Cl_p̂ 35 % and 65 % too steep), and the σ of the correction, half
+    # the range of slopes the flight allows, still holds the truth at the 90 % interval
+    # (1.645σ 0.25 and 0.53 against errors 0.17 and 0.33).
+    truth = np.array([CL_P, CL_DA])
+    for sigma_w, gain in ((1.0, 6.0), (3.0, 1.0)):
+        clean, _ = _flight(sigma_w=sigma_w, damping_gain=gain)
+        gust_part = float(OlsModel.fit(clean).residual_std[0])
+        noisy, _ = _flight(sigma_w=sigma_w, damping_gain=gain, label_noise=gust_part)
+        noise, slopes, std, _ = _corrected(noisy)
+        assert noise.roll_gust_corrected
+        assert np.all(np.abs(slopes - truth) <= 1.645 * std), (slopes, std)
+
+
 def test_label_noise_leaves_the_attenuation_conservative():
     # White label noise as large as the gust's own moment in the residual: the residual no
     # longer bounds f at the truth, and the largest f it allows is above it (so the σ still
@@ -131,6 +173,9 @@ def test_a_gust_that_hides_the_damping_flags_it_and_calm_air_adds_nothing():
     strong, _ = _flight(sigma_w=12.0, damping_gain=1.0, seed=1)
     noise, ols = _noise(strong)
     assert noise.roll_gust_share == MAX_ROLL_GUST_SHARE
+    capped, slopes, _, least = _corrected(strong)    # beyond the cap: not corrected
+    assert not capped.roll_gust_corrected
+    np.testing.assert_allclose(slopes, least, rtol=1e-12)
     model = linear_model(ols.theta[:, 1:], ols.theta[:, 0], strong.inputs,
                           (strong.input_names, strong.coefficient_names))
     lines = derivative_verdicts(with_uncertainty(model, strong), strong.inputs)
@@ -141,6 +186,9 @@ def test_a_gust_that_hides_the_damping_flags_it_and_calm_air_adds_nothing():
                      roll_gust=strong.roll_gust * np.array([0.0, 1.0, 1.0, 1.0]) + [2.0, 0, 0, 0])
     still, _ = _noise(calm)
     assert still.roll_gust_share == 0.0 and np.all(still.roll_gust == 0.0)
+    unmoved, slopes, _, least = _corrected(calm)
+    assert not unmoved.roll_gust_corrected
+    np.testing.assert_allclose(slopes, least, rtol=1e-12)
 
 
 def test_a_flight_whose_roll_rate_ignores_the_predicted_gust_drops_the_term():

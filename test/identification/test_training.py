@@ -217,6 +217,28 @@ def test_rescaled_state_is_the_same_function():
         np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12)
 
 
+def test_a_linear_shift_moves_every_slope_by_it_and_keeps_the_centre():
+    # With three members and non-trivial scalers: the Jacobian moves by the shift exactly, the
+    # coefficients at the centre do not move, and OLS's shift is the same function (rounding
+    # of a few float64 operations on O(1) values: 1e-10).
+    model, _ = fit_model(flight(8, n=400), replace(FAST, max_epochs=30, ensemble=3))
+    shift = np.array([[0.4, -2.0, 0.1], [0.0, 3.0, -0.5]])
+    centre = np.array([0.1, 0.002, -0.02])
+    moved = model.with_linear_shift(shift, centre)
+    x = flight(9, n=50).inputs
+    (y0, j0), (y1, j1) = model.evaluate(x), moved.evaluate(x)
+    np.testing.assert_allclose(j1 - j0, np.broadcast_to(shift, j0.shape), rtol=1e-10,
+                               atol=1e-10)
+    np.testing.assert_allclose(y1 - y0, (x - centre) @ shift.T, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(moved.predict(centre[None]), model.predict(centre[None]),
+                               rtol=1e-10, atol=1e-12)
+    ols = OlsModel.fit(flight(8, n=400))
+    np.testing.assert_allclose(ols.shifted(shift, centre).predict(x) - ols.predict(x),
+                               (x - centre) @ shift.T, rtol=1e-10, atol=1e-12)
+    with pytest.raises(ValueError, match='shift must be'):
+        model.with_linear_shift(shift[:, :2], centre)
+
+
 def long_flight(n=40000, early=4000, seed=10):
     """An early excursion to high alpha and negative elevator, then a long cruise."""
     rng = np.random.default_rng(seed)

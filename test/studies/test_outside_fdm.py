@@ -25,8 +25,9 @@ from aero_sysid import cli  # noqa: E402
 from aero_sysid.commands.samples import offline_settings  # noqa: E402
 from aero_sysid.errors import ConfigError  # noqa: E402
 from aero_sysid.identification.baselines import OlsModel  # noqa: E402
+from aero_sysid.identification.checkpoint import load_model  # noqa: E402
+from aero_sysid.identification.roll_gust import roll_gust_bias  # noqa: E402
 from aero_sysid.identification.training import fit_model  # noqa: E402
-from aero_sysid.identification.uncertainty import roll_gust_attenuation  # noqa: E402
 from aero_sysid.studies import outside_fdm as of  # noqa: E402
 from aero_sysid.studies.rpv_study import evaluate, Fit  # noqa: E402
 from aero_sysid.studies.seed_spread import nrms_difference_standard_error  # noqa: E402
@@ -199,7 +200,9 @@ def _roll_damping(paths: dict, folder) -> tuple[float, float, float, float]:
     """Predicted f and σ_w, OLS's Cl_p̂ and the truth's, on a lateral training flight."""
     settings = offline_settings(folder / of.VEHICLE_FILE)
     samples, perfect = of.training_samples(paths['train'], settings, SHORT.group('lateral'))
-    share, sigma_w = roll_gust_attenuation(samples)
+    gust = roll_gust_bias(samples)
+    assert gust is not None
+    share, sigma_w = gust.share, gust.vertical_gust_std
     # The truth's inputs are air-relative (no gust inputs: they are zero there).
     keep = tuple(n for n in samples.input_names if not n.endswith('_gust_hat'))
     roll = samples.coefficient_names.index('Cl')
@@ -233,11 +236,27 @@ def test_the_roll_gusts_attenuation_is_predicted_where_the_airframe_feels_it(tmp
     assert 'unless sampler.inputs lists r_gust_hat' in printed
     assert cli.main(['fit', str(paths['calm']), '--vehicle', str(tmp_path / of.VEHICLE_FILE),
                      '--axes', 'lateral', '--model', str(tmp_path / 'calm.pt'),
-                     '--ensemble', '1', '--epochs', '50']) == 0
+                     '--ensemble', '1', '--epochs', '50', '--correct-roll-gust']) == 0
     calm = capsys.readouterr().out
     assert "the air's own rotation" not in calm and 'predicts a roll gust' not in calm
+    assert 'no roll-gust correction' in calm            # asked for, nothing to correct
     line = next(x for x in printed.splitlines() if x.strip().startswith('Cl/p_hat'))
     assert line.endswith('not identifiable'), line
+    # Asked to correct, fit moves the slopes by the predicted shift: Cl_p̂ within 25 % of the
+    # truth (issue 16's turbulent bar; measured -0.454 against -0.443), from OLS's 70 % low.
+    corrected = tmp_path / 'corrected.pt'
+    assert cli.main(['fit', str(paths['train']), '--vehicle', str(tmp_path / of.VEHICLE_FILE),
+                     '--axes', 'lateral', '--model', str(corrected), '--ensemble', '1',
+                     '--epochs', '50', '--correct-roll-gust']) == 0
+    printed_corrected = capsys.readouterr().out
+    assert 'the slopes are corrected for it' in printed_corrected
+    moved = next(x for x in printed_corrected.splitlines() if 'roll-gust correction' in x)
+    assert 'Cl/p_hat' in moved, moved
+    model = load_model(corrected)
+    p = model.input_names.index('p_hat')
+    slope = model.evaluate_one(model.config.input_scaler.mean)[1][
+        model.output_names.index('Cl'), p]
+    assert abs(slope / truth - 1.0) < 0.25, (slope, truth)
     # inspect gives the same prediction before any fit (the lateral axes set in the file).
     lateral = tmp_path / 'lateral.yaml'
     lateral.write_text((tmp_path / of.VEHICLE_FILE).read_text()
