@@ -3,7 +3,9 @@
 Flies (or reuses, from ``--flights``) each aircraft's training, validation and calm flights, fits
 both models per group and training seed, and writes ``outside_fdm.json``, ``outside_fdm.md``
 (the table) and ``outside_fdm.png`` to ``--out`` (see :mod:`aero_sysid.studies.outside_fdm`);
-with ``--calibration`` also ``outside_fdm_calibration.md`` (the σ coverage table, in the JSON too).
+with ``--calibration`` also ``outside_fdm_calibration.md`` (the σ coverage table, in the JSON too)
+and, with ``--repeats N``, ``outside_fdm_repeats.md`` (the σ scored across N more training
+pairs).
 """
 
 import argparse
@@ -15,6 +17,7 @@ from aero_sysid.errors import AeroSysidError, ConfigError
 from aero_sysid.studies.outside_fdm import (
     figure,
     format_calibration_table,
+    format_repeats_table,
     format_table,
     run_study,
     StudyConfig,
@@ -23,6 +26,7 @@ from aero_sysid.studies.outside_fdm import (
 
 SUMMARY, TABLE, FIGURE = 'outside_fdm.json', 'outside_fdm.md', 'outside_fdm.png'
 CALIBRATION_TABLE = 'outside_fdm_calibration.md'
+REPEATS_TABLE = 'outside_fdm_repeats.md'
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -53,6 +57,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--correct-roll-gust', action='store_true',
                         help="move both models' slopes by the roll gust's predicted bias "
                              '(as fit --correct-roll-gust)')
+    parser.add_argument('--repeats', type=int, default=0, metavar='N',
+                        help='with --calibration, fly the training pair N more times (new noise '
+                             'and turbulence) and score the σ across those flights')
     parser.add_argument('--calibration', action='store_true',
                         help='also fly a turbulent check flight and score the coverage of the '
                              "networks' 90%% intervals on it and on the calm flight")
@@ -68,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
                          calibration=args.calibration,
                          training_turbulence=args.training_turbulence,
                          gust_inputs={'auto': None, 'on': True, 'off': False}[args.gust_inputs],
-                         roll_gust_correction=args.correct_roll_gust)
+                         roll_gust_correction=args.correct_roll_gust, repeats=args.repeats)
 
     def progress(line: str) -> None:
         print(f'outside-fdm: {line}', flush=True)
@@ -85,6 +92,11 @@ def run(args: argparse.Namespace) -> int:
             print(calibration)
             atomic_write_text(out / CALIBRATION_TABLE, calibration + '\n')
             written.append(out / CALIBRATION_TABLE)
+        if config.repeats:
+            repeats = format_repeats_table(result['repeats'])
+            print(repeats)
+            atomic_write_text(out / REPEATS_TABLE, repeats + '\n')
+            written.append(out / REPEATS_TABLE)
         atomic_write_text(out / SUMMARY, json.dumps(to_json(result), indent=2) + '\n')
     except OSError as exc:
         raise AeroSysidError(f'cannot write to {out}: {exc}') from exc

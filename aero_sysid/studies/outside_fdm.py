@@ -35,6 +35,12 @@ With ``StudyConfig.roll_gust_correction`` both models' slopes are moved by the r
 predicted bias where the flight allows it (:mod:`~aero_sysid.identification.roll_gust`; the
 network through ``with_uncertainty(..., correct_roll_gust=True)``, OLS by the same shift), and
 the calibration scores the corrected network with its correction's σ.
+
+Per-sample coverage on one flight is 0 or 1 wherever the error is steady, which flight-test
+errors mostly are. With ``StudyConfig.repeats`` the training pair is flown that many more
+times (:data:`REPEAT_SEEDS`: new noise and turbulence, the same card), a network fitted to each
+(training seed = repeat) and scored on the same checks: coverage over flights
+(:func:`format_repeats_table`).
 """
 
 from dataclasses import dataclass, field, replace
@@ -63,6 +69,7 @@ from aero_sysid.studies.calibration import (
     COVERAGE_TARGET,
     DerivativeCalibration,
     SHARPNESS_TARGET,
+    Z90,
 )
 from aero_sysid.studies.rpv_study import (
     ALPHA_DOT,
@@ -103,6 +110,8 @@ FLIGHTS = {'train': FlightSpec('realistic', 'moderate', 1, False),
 # The calibration's turbulent check flight, flown only with ``StudyConfig.calibration``.
 TURBULENT = FlightSpec('realistic', 'moderate', 4, True)
 TRAINING_FLIGHTS = ('train', 'validation')    # flown at StudyConfig.training_turbulence
+# The seeds of repeat r's training pair (``StudyConfig.repeats``): these plus r.
+REPEAT_SEEDS = {'train': 100, 'validation': 200}
 CALIBRATION_CHECKS = {'clean': 'calm', 'turbulent': 'turbulent'}    # check → flight
 
 
@@ -179,6 +188,9 @@ class StudyConfig:
     :mod:`~aero_sysid.sampling.gusts`) to the groups; None: when the training flights are
     flown in turbulence, as a flight-test engineer would (in calm air they are sensor noise
     only, measured: calm-air losses to OLS 4 → 5 with them, figures 0.93x).
+    ``roll_gust_correction``: move both models' slopes by the roll gust's predicted bias
+    (module docstring). ``repeats``: fly the training pair this many more times and score the
+    σ across flights (needs ``calibration``).
     """
 
     aircraft: tuple[str, ...] = ('pa28', 'c310', '737', 'T37', 'A4', 'DHC6', 'J3Cub')
@@ -192,12 +204,16 @@ class StudyConfig:
     training_turbulence: str = 'moderate'
     gust_inputs: Optional[bool] = None
     roll_gust_correction: bool = False
+    repeats: int = 0
 
     def __post_init__(self) -> None:
         if self.guard not in ('flight', 'blocks'):
             raise ConfigError(f"guard must be 'flight' or 'blocks', got {self.guard!r}")
         if not self.seeds or not self.aircraft:
             raise ConfigError('the study needs at least one aircraft and one seed')
+        if self.repeats < 0 or (self.repeats and not self.calibration):
+            raise ConfigError(f'repeats must be >= 0 and need the calibration, got '
+                              f'{self.repeats} (calibration {self.calibration})')
 
     @property
     def uses_gust_inputs(self) -> bool:
@@ -242,9 +258,27 @@ class StudyConfig:
                 'alpha_dot': self.alpha_dot, 'calibration': self.calibration,
                 'training_turbulence': self.training_turbulence,
                 'gust_inputs': self.uses_gust_inputs,
-                'roll_gust_correction': self.roll_gust_correction,
+                'roll_gust_correction': self.roll_gust_correction, 'repeats': self.repeats,
                 'mlp_inputs': {n: self.group(n).mlp_names(self.training) for n in GROUPS},
                 'flights': {n: vars(s) for n, s in self.flights.items()}}
+
+
+def _fly(aircraft: str, spec: FlightSpec, path: Path, config: StudyConfig,
+         progress: Optional[Progress], label: str) -> None:
+    """Fly ``spec`` into the bag ``path`` unless it exists (jsbsim only when flying)."""
+    from aero_sysid.sim import jsbsim_flight, jsbsim_model
+
+    if path.exists():
+        return
+    start = time.perf_counter()
+    flight = jsbsim_flight.fly(aircraft, duration=config.duration, rate=config.rate,
+                               noise=spec.noise, turbulence=spec.turbulence, seed=spec.seed,
+                               derivatives=spec.derivatives)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    jsbsim_flight.write_flight_bag(flight, path)
+    jsbsim_model.write_vehicle_yaml(flight.vehicle, path.parent / VEHICLE_FILE, aircraft)
+    if progress is not None:
+        progress(f'{aircraft}: flew {label} in {time.perf_counter() - start:.0f} s')
 
 
 def fly_flights(aircraft: str, folder: Path, config: StudyConfig, *,
@@ -256,21 +290,26 @@ def fly_flights(aircraft: str, folder: Path, config: StudyConfig, *,
     if config.training_turbulence not in jsbsim_flight.TURBULENCE:
         raise ConfigError(f'training turbulence {config.training_turbulence!r} unknown '
                           f'(choose from {", ".join(jsbsim_flight.TURBULENCE)})')
-    folder.mkdir(parents=True, exist_ok=True)
     paths = {}
     for name, spec in config.flights.items():
-        path = folder / config.flight_file(name)
-        if not path.exists():
-            start = time.perf_counter()
-            flight = jsbsim_flight.fly(aircraft, duration=config.duration, rate=config.rate,
-                                       noise=spec.noise, turbulence=spec.turbulence,
-                                       seed=spec.seed, derivatives=spec.derivatives)
-            jsbsim_flight.write_flight_bag(flight, path)
-            jsbsim_model.write_vehicle_yaml(flight.vehicle, folder / VEHICLE_FILE, aircraft)
-            if progress is not None:
-                progress(f'{aircraft}: flew {name} in {time.perf_counter() - start:.0f} s')
-        paths[name] = path
+        paths[name] = folder / config.flight_file(name)
+        _fly(aircraft, spec, paths[name], config, progress, name)
     return paths
+
+
+def repeat_flights(aircraft: str, folder: Path, config: StudyConfig, *,
+                   progress: Optional[Progress] = None) -> list[dict[str, Path]]:
+    """The bags of each repeated training pair, ``folder/repeat<r>/`` (flown when absent)."""
+    out = []
+    for r in range(config.repeats):
+        pair = {}
+        for name in TRAINING_FLIGHTS:
+            spec = replace(FLIGHTS[name], seed=REPEAT_SEEDS[name] + r,
+                           turbulence=config.training_turbulence)
+            pair[name] = folder / f'repeat{r}' / config.flight_file(name)
+            _fly(aircraft, spec, pair[name], config, progress, f'repeat {r} {name}')
+        out.append(pair)
+    return out
 
 
 def training_samples(path: Path, settings: OfflineSettings,
@@ -386,16 +425,19 @@ def calibration_figures(aircraft: str, group: str, seed: int, model: AeroModel,
 
 def run_aircraft(aircraft: str, folder: Path, config: StudyConfig, *,
                  progress: Optional[Progress] = None
-                 ) -> tuple[list[Score], list[Calibration], dict[str, Any]]:
+                 ) -> tuple[list[Score], list[Calibration], list[Calibration], dict[str, Any]]:
     """Fly (or reuse) the flights of ``aircraft`` in ``folder``; fit and score every group/seed.
 
-    Returns the figures, the calibration (empty without ``config.calibration``) and timings
-    (s per fit, samples per fit).
+    Returns the figures, the calibration (empty without ``config.calibration``), the repeated
+    pairs' calibration (``seed`` the repeat; empty without ``config.repeats``) and timings (s
+    per fit, samples per fit).
     """
     paths = fly_flights(aircraft, folder, config, progress=progress)
+    pairs = repeat_flights(aircraft, folder, config, progress=progress)
     settings = offline_settings(folder / VEHICLE_FILE)
     out: list[Score] = []
     calibration: list[Calibration] = []
+    repeated: list[Calibration] = []
     timing: dict[str, Any] = {}
     for name in GROUPS:
         group = config.group(name)
@@ -428,7 +470,24 @@ def run_aircraft(aircraft: str, folder: Path, config: StudyConfig, *,
                 kept = ', '.join(report.fallback_outputs) or 'none'
                 progress(f'{aircraft} {name} seed {seed}: fit {seconds:.1f} s, '
                          f'{report.epochs} epochs, OLS kept for {kept}')
-    return out, calibration, timing
+        for r, pair in enumerate(pairs):
+            repeated += calibration_figures(aircraft, name, r,
+                                            _repeat_model(pair, settings, group, config, r),
+                                            checks)
+            if progress is not None:
+                progress(f'{aircraft} {name} repeat {r}: fitted and scored')
+    return out, calibration, repeated, timing
+
+
+def _repeat_model(pair: dict[str, Path], settings: OfflineSettings, group: Group,
+                  config: StudyConfig, repeat: int) -> AeroModel:
+    """The network of one repeated training pair, with its noise model (training seed: repeat)."""
+    samples = training_samples(pair['train'], settings, group)[0]
+    validation = (training_samples(pair['validation'], settings, group)[0]
+                  if config.guard == 'flight' else None)
+    training = replace(group.training(config.training), seed=repeat)
+    network, _ = fit_model(samples, training, validation=validation)
+    return with_uncertainty(network, samples, correct_roll_gust=config.roll_gust_correction)
 
 
 def run_study(folder: Path, config: StudyConfig = StudyConfig(), *,
@@ -436,13 +495,16 @@ def run_study(folder: Path, config: StudyConfig = StudyConfig(), *,
     """The whole study; flights are kept in ``folder/<aircraft>/`` and reused when present."""
     scores: list[Score] = []
     calibration: list[Calibration] = []
+    repeated: list[Calibration] = []
     timing = {}
     for aircraft in config.aircraft:
-        rows, calibrated, timing[aircraft] = run_aircraft(aircraft, folder / aircraft, config,
-                                                          progress=progress)
+        rows, calibrated, again, timing[aircraft] = run_aircraft(
+            aircraft, folder / aircraft, config, progress=progress)
         scores += rows
         calibration += calibrated
-    return {'config': config, 'figures': scores, 'calibration': calibration, 'timing': timing}
+        repeated += again
+    return {'config': config, 'figures': scores, 'calibration': calibration,
+            'repeats': repeated, 'timing': timing}
 
 
 def summary(rows: Sequence[Score]) -> list[dict[str, Any]]:
@@ -477,12 +539,13 @@ def to_json(result: dict[str, Any]) -> dict[str, Any]:
         if isinstance(value, list):
             return [clean(v) for v in value]
         return value
-    calibration = [{**vars(c), 'derivatives': [{**vars(d), 'sharpness': d.sharpness}
-                                               for d in c.derivatives]}
-                   for c in result['calibration']]
+    def calibrated(rows: Sequence[Calibration]) -> list[dict[str, Any]]:
+        return [{**vars(c), 'derivatives': [{**vars(d), 'sharpness': d.sharpness}
+                                            for d in c.derivatives]} for c in rows]
     return clean({'config': result['config'].to_dict(), 'summary': summary(result['figures']),
                   'per_seed': [vars(f) for f in result['figures']],
-                  'calibration': calibration, 'timing': result['timing']})
+                  'calibration': calibrated(result['calibration']),
+                  'repeats': calibrated(result['repeats']), 'timing': result['timing']})
 
 
 def format_table(rows: Sequence[Score]) -> str:
@@ -534,6 +597,47 @@ def format_calibration_table(rows: Sequence[Calibration]) -> str:
                 misses.append(f'{aircraft} {name} {c} half-width/error {sharpness}')
         lines.append(line)
     lines += ['', f'Outside the targets: {"; ".join(misses) or "none"}.']
+    return '\n'.join(lines)
+
+
+def format_repeats_table(rows: Sequence[Calibration]) -> str:
+    """Markdown: per aircraft, derivative and check, the σ scored across the repeated flights.
+
+    Coverage: the mean over flights of each flight's coverage, and how many flights reach 0.80;
+    half-width / error: 1.645 × the median σ over the median error (medians over flights of
+    each flight's medians); relative error: the flights' median |error| / |truth|, median and
+    largest. Figures outside the targets (coverage 0.80-0.98, half-width / error ≤ 4) are in
+    bold; the counts close the table.
+    """
+    cells: dict[tuple[str, str, str], list[DerivativeCalibration]] = {}
+    for r in rows:
+        for d in r.derivatives:
+            cells.setdefault((r.aircraft, d.name, r.check), []).append(d)
+    lines = ['| aircraft | derivative | check | flights | coverage | flights ≥ 0.80 | '
+             'half-width / error | relative error: median | largest |',
+             '|---|---|---|---|---|---|---|---|---|']
+    meet = saturated = below = wide = 0
+    for (aircraft, name, check), ds in cells.items():
+        coverage = statistics.mean(d.coverage for d in ds)
+        errors = [d.median_error for d in ds]
+        sharpness = Z90 * statistics.median(d.median_std for d in ds) / statistics.median(errors) \
+            if statistics.median(errors) > 0 else math.inf
+        relative = [d.median_error / abs(d.truth) if d.truth else math.nan for d in ds]
+        covered = COVERAGE_TARGET[0] <= coverage <= COVERAGE_TARGET[1]
+        sharp = sharpness <= SHARPNESS_TARGET
+        meet += covered and sharp
+        saturated += coverage > COVERAGE_TARGET[1]
+        below += coverage < COVERAGE_TARGET[0]
+        wide += not sharp
+        cov, hw = f'{coverage:.2f}', f'{sharpness:.2f}'
+        lines.append(f'| {aircraft} | {name} | {check} | {len(ds)} | '
+                     f'{cov if covered else f"**{cov}**"} | '
+                     f'{sum(d.coverage >= COVERAGE_TARGET[0] for d in ds)} | '
+                     f'{hw if sharp else f"**{hw}**"} | {statistics.median(relative):.3f} | '
+                     f'{max(relative):.3f} |')
+    lines += ['', f'{len(cells)} figures: {meet} meet the target, {saturated} saturated '
+              f'(> {COVERAGE_TARGET[1]}), {below} below {COVERAGE_TARGET[0]:.2f}, {wide} '
+              f'wider than {SHARPNESS_TARGET:g}.']
     return '\n'.join(lines)
 
 

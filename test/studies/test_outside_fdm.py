@@ -87,7 +87,8 @@ def test_perfect_labels_are_at_least_as_good_as_measured_ones(pa28, coefficient)
 
 def test_calibration_scores_every_reported_derivative_on_both_checks(pa28_folder):
     config = replace(SHORT, calibration=True)
-    scores, calibration, _ = of.run_aircraft('pa28', pa28_folder, config)
+    scores, calibration, repeated, _ = of.run_aircraft('pa28', pa28_folder, config)
+    assert repeated == []
     assert (pa28_folder / 'turbulent').exists()
     rows = {(c.group, c.check): c for c in calibration}
     assert sorted(rows) == sorted((g, c) for g in of.GROUPS for c in of.CALIBRATION_CHECKS)
@@ -103,6 +104,40 @@ def test_calibration_scores_every_reported_derivative_on_both_checks(pa28_folder
     table = of.format_calibration_table(calibration)
     assert sum(line.startswith('| pa28 | 0 |') for line in table.splitlines()) == sum(
         len(config.group(g).pairs) for g in of.GROUPS)
+
+
+def test_repeated_training_pairs_score_the_sigma_across_flights(pa28_folder):
+    config = replace(SHORT, calibration=True, repeats=2)
+    _, calibration, repeated, _ = of.run_aircraft('pa28', pa28_folder, config)
+    # Each repeat is a new pair of flights (its own noise and turbulence seeds), fitted and
+    # scored on the study's checks: 2 repeats x 2 groups x 2 checks.
+    settings = offline_settings(pa28_folder / of.VEHICLE_FILE)
+    group = config.group('lateral')
+    first = of.training_samples(pa28_folder / 'repeat0' / 'train', settings, group)[0]
+    second = of.training_samples(pa28_folder / 'repeat1' / 'train', settings, group)[0]
+    train = of.training_samples(pa28_folder / 'train', settings, group)[0]
+    assert not np.allclose(first.inputs[:100], second.inputs[:100])
+    assert not np.allclose(first.inputs[:100], train.inputs[:100])
+    assert sorted((c.group, c.seed, c.check) for c in repeated) == sorted(
+        (g, r, c) for g in of.GROUPS for r in range(2) for c in of.CALIBRATION_CHECKS)
+    # The table: one row per derivative and check over both flights, the mean of their
+    # coverages, and how many flights reach 0.80.
+    table = of.format_repeats_table(repeated)
+    rows = {tuple(x.strip().strip('*') for x in line.split('|')[2:4]): line.split('|')
+            for line in table.splitlines() if line.startswith('| pa28 |')}
+    assert len(rows) == sum(len(config.group(g).pairs) for g in of.GROUPS) * 2
+    for c in repeated:
+        for d in c.derivatives:
+            cells = rows[(d.name, c.check)]
+            flights = [e for o in repeated if (o.group, o.check) == (c.group, c.check)
+                       for e in o.derivatives if e.name == d.name]
+            assert int(cells[4]) == 2
+            assert float(cells[5].strip().strip('*')) == pytest.approx(
+                np.mean([e.coverage for e in flights]), abs=0.005)   # printed to 2 digits
+            assert int(cells[6]) == sum(e.coverage >= 0.8 for e in flights)
+    assert table.splitlines()[-1].startswith(f'{len(rows)} figures: ')
+    with pytest.raises(ConfigError, match='repeats'):
+        replace(SHORT, repeats=2)                     # needs the calibration's checks
 
 
 def test_lateral_rates_and_controls_enter_the_network_linearly(pa28_folder):
