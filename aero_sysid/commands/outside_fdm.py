@@ -4,8 +4,8 @@ Flies (or reuses, from ``--flights``) each aircraft's training, validation and c
 both models per group and training seed, and writes ``outside_fdm.json``, ``outside_fdm.md``
 (the table) and ``outside_fdm.png`` to ``--out`` (see :mod:`aero_sysid.studies.outside_fdm`);
 with ``--calibration`` also ``outside_fdm_calibration.md`` (the σ coverage table, in the JSON too)
-and, with ``--repeats N``, ``outside_fdm_repeats.md`` (the σ scored across N more training
-pairs).
+and, with ``--repeats N``, ``outside_fdm_repeats.md`` and ``.png`` (the σ scored across N
+more training pairs).
 """
 
 import argparse
@@ -19,6 +19,7 @@ from aero_sysid.studies.outside_fdm import (
     format_calibration_table,
     format_repeats_table,
     format_table,
+    repeats_figure,
     run_study,
     StudyConfig,
     to_json,
@@ -26,7 +27,7 @@ from aero_sysid.studies.outside_fdm import (
 
 SUMMARY, TABLE, FIGURE = 'outside_fdm.json', 'outside_fdm.md', 'outside_fdm.png'
 CALIBRATION_TABLE = 'outside_fdm_calibration.md'
-REPEATS_TABLE = 'outside_fdm_repeats.md'
+REPEATS_TABLE, REPEATS_FIGURE = 'outside_fdm_repeats.md', 'outside_fdm_repeats.png'
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -96,7 +97,8 @@ def run(args: argparse.Namespace) -> int:
             repeats = format_repeats_table(result['repeats'])
             print(repeats)
             atomic_write_text(out / REPEATS_TABLE, repeats + '\n')
-            written.append(out / REPEATS_TABLE)
+            repeats_figure(result['repeats'], out / REPEATS_FIGURE)
+            written += [out / REPEATS_TABLE, out / REPEATS_FIGURE]
         atomic_write_text(out / SUMMARY, json.dumps(to_json(result), indent=2) + '\n')
     except OSError as exc:
         raise AeroSysidError(f'cannot write to {out}: {exc}') from exc

@@ -600,45 +600,99 @@ def format_calibration_table(rows: Sequence[Calibration]) -> str:
     return '\n'.join(lines)
 
 
-def format_repeats_table(rows: Sequence[Calibration]) -> str:
-    """Markdown: per aircraft, derivative and check, the σ scored across the repeated flights.
+@dataclass(frozen=True)
+class AcrossFlights:
+    """One derivative on one check, scored over the repeated training flights.
 
-    Coverage: the mean over flights of each flight's coverage, and how many flights reach 0.80;
-    half-width / error: 1.645 × the median σ over the median error (medians over flights of
-    each flight's medians); relative error: the flights' median |error| / |truth|, median and
-    largest. Figures outside the targets (coverage 0.80-0.98, half-width / error ≤ 4) are in
-    bold; the counts close the table.
+    ``coverage``: the mean over flights of each flight's coverage; ``reaching``: the flights
+    whose coverage reaches 0.80; ``sharpness``: 1.645 × the median σ over the median error
+    (medians over flights of each flight's medians); ``relative``: each flight's median |error|
+    / |truth|.
     """
+
+    aircraft: str
+    name: str
+    check: str
+    coverage: float
+    reaching: int
+    sharpness: float
+    relative: tuple[float, ...]
+
+    @property
+    def covered(self) -> bool:
+        """Coverage inside the target band."""
+        return COVERAGE_TARGET[0] <= self.coverage <= COVERAGE_TARGET[1]
+
+    @property
+    def sharp(self) -> bool:
+        """Half-width / error at most the target."""
+        return self.sharpness <= SHARPNESS_TARGET
+
+
+def across_flights(rows: Sequence[Calibration]) -> list[AcrossFlights]:
+    """Per aircraft, derivative and check, the σ of the repeated flights ``rows`` scored."""
     cells: dict[tuple[str, str, str], list[DerivativeCalibration]] = {}
     for r in rows:
         for d in r.derivatives:
             cells.setdefault((r.aircraft, d.name, r.check), []).append(d)
+    out = []
+    for (aircraft, name, check), ds in cells.items():
+        error = statistics.median(d.median_error for d in ds)
+        sharpness = (Z90 * statistics.median(d.median_std for d in ds) / error if error > 0
+                     else math.inf)
+        out.append(AcrossFlights(
+            aircraft, name, check, statistics.mean(d.coverage for d in ds),
+            sum(d.coverage >= COVERAGE_TARGET[0] for d in ds), sharpness,
+            tuple(d.median_error / abs(d.truth) if d.truth else math.nan for d in ds)))
+    return out
+
+
+def format_repeats_table(rows: Sequence[Calibration]) -> str:
+    """Markdown: :func:`across_flights` per aircraft, derivative and check, then the counts.
+
+    Figures outside the targets (coverage 0.80-0.98, half-width / error ≤ 4) are in bold.
+    """
     lines = ['| aircraft | derivative | check | flights | coverage | flights ≥ 0.80 | '
              'half-width / error | relative error: median | largest |',
              '|---|---|---|---|---|---|---|---|---|']
-    meet = saturated = below = wide = 0
-    for (aircraft, name, check), ds in cells.items():
-        coverage = statistics.mean(d.coverage for d in ds)
-        errors = [d.median_error for d in ds]
-        sharpness = Z90 * statistics.median(d.median_std for d in ds) / statistics.median(errors) \
-            if statistics.median(errors) > 0 else math.inf
-        relative = [d.median_error / abs(d.truth) if d.truth else math.nan for d in ds]
-        covered = COVERAGE_TARGET[0] <= coverage <= COVERAGE_TARGET[1]
-        sharp = sharpness <= SHARPNESS_TARGET
-        meet += covered and sharp
-        saturated += coverage > COVERAGE_TARGET[1]
-        below += coverage < COVERAGE_TARGET[0]
-        wide += not sharp
-        cov, hw = f'{coverage:.2f}', f'{sharpness:.2f}'
-        lines.append(f'| {aircraft} | {name} | {check} | {len(ds)} | '
-                     f'{cov if covered else f"**{cov}**"} | '
-                     f'{sum(d.coverage >= COVERAGE_TARGET[0] for d in ds)} | '
-                     f'{hw if sharp else f"**{hw}**"} | {statistics.median(relative):.3f} | '
-                     f'{max(relative):.3f} |')
-    lines += ['', f'{len(cells)} figures: {meet} meet the target, {saturated} saturated '
+    figures = across_flights(rows)
+    for f in figures:
+        cov, hw = f'{f.coverage:.2f}', f'{f.sharpness:.2f}'
+        lines.append(f'| {f.aircraft} | {f.name} | {f.check} | {len(f.relative)} | '
+                     f'{cov if f.covered else f"**{cov}**"} | {f.reaching} | '
+                     f'{hw if f.sharp else f"**{hw}**"} | '
+                     f'{statistics.median(f.relative):.3f} | {max(f.relative):.3f} |')
+    meet = sum(f.covered and f.sharp for f in figures)
+    saturated = sum(f.coverage > COVERAGE_TARGET[1] for f in figures)
+    below = sum(f.coverage < COVERAGE_TARGET[0] for f in figures)
+    wide = sum(not f.sharp for f in figures)
+    lines += ['', f'{len(figures)} figures: {meet} meet the target, {saturated} saturated '
               f'(> {COVERAGE_TARGET[1]}), {below} below {COVERAGE_TARGET[0]:.2f}, {wide} '
               f'wider than {SHARPNESS_TARGET:g}.']
     return '\n'.join(lines)
+
+
+def repeats_figure(rows: Sequence[Calibration], path: 'str | Path') -> None:
+    """Coverage against half-width / error of every :func:`across_flights` figure (PNG)."""
+    figures = across_flights(rows)
+    fig = Figure(figsize=(8.0, 5.5))
+    ax = fig.subplots()
+    ax.axhspan(*COVERAGE_TARGET, xmax=1.0, color='0.9', zorder=0)
+    ax.axvline(SHARPNESS_TARGET, color='k', lw=0.8, ls='--')
+    for aircraft in dict.fromkeys(f.aircraft for f in figures):
+        mine = [f for f in figures if f.aircraft == aircraft]
+        ax.scatter([min(f.sharpness, 1e3) for f in mine], [f.coverage for f in mine],
+                   label=aircraft, s=18)
+    ax.set_xscale('log')
+    ax.set_xlabel('half-width of the 90 % interval / median error (target ≤ 4)')
+    ax.set_ylabel('coverage, mean over flights (target band shaded)')
+    ax.set_title(f'σ across {max(len(f.relative) for f in figures) if figures else 0} '
+                 'training flights per aircraft: every derivative and check')
+    ax.legend(fontsize='small')
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format='png')
+    atomic_write_bytes(path, buf.getvalue())
 
 
 def figure(rows: Sequence[Score], path: 'str | Path') -> None:

@@ -136,6 +136,8 @@ def test_repeated_training_pairs_score_the_sigma_across_flights(pa28_folder):
                 np.mean([e.coverage for e in flights]), abs=0.005)   # printed to 2 digits
             assert int(cells[6]) == sum(e.coverage >= 0.8 for e in flights)
     assert table.splitlines()[-1].startswith(f'{len(rows)} figures: ')
+    of.repeats_figure(repeated, pa28_folder / 'repeats.png')
+    assert (pa28_folder / 'repeats.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     with pytest.raises(ConfigError, match='repeats'):
         replace(SHORT, repeats=2)                     # needs the calibration's checks
 
