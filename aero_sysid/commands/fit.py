@@ -29,6 +29,7 @@ from aero_sysid.commands.samples import (
     offline_settings,
     propulsion_note,
 )
+from aero_sysid.errors import ConfigError
 from aero_sysid.estimation.estimator import derivative_verdicts
 from aero_sysid.identification.checkpoint import check_model_output, save_model
 from aero_sysid.identification.model import AeroModel
@@ -113,6 +114,9 @@ def run(args: argparse.Namespace) -> int:
     vehicle = settings.vehicle
     print(f'aero-sysid fit: sampler settings: {settings.describe()}')
     config = training_config(args)
+    if args.correct_roll_gust and not config.linear_path:
+        raise ConfigError('--correct-roll-gust moves the slopes through the linear path: it '
+                          'needs training.linear_path true')
     names = topic_names(args)
     sets = [measured_samples(bag, settings, args, names=names) for bag in args.bags]
     samples = SampleSet.concatenate(sets)
