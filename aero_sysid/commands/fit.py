@@ -16,6 +16,7 @@ the inputs lack that rate's gust input, ``fit`` says to list it (docs/interface.
 import argparse
 from dataclasses import replace
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -33,6 +34,7 @@ from aero_sysid.errors import ConfigError
 from aero_sysid.estimation.estimator import derivative_verdicts
 from aero_sysid.identification.checkpoint import check_model_output, save_model
 from aero_sysid.identification.model import AeroModel
+from aero_sysid.identification.roll_gust import MAX_ROLL_GUST_SHARE
 from aero_sysid.identification.training import fit_model, TrainingConfig
 from aero_sysid.identification.training_parameters import training_config_from, TRAINING_SPECS
 from aero_sysid.identification.uncertainty import (
@@ -95,6 +97,17 @@ def _moved_slopes(before: AeroModel, after: AeroModel, samples: SampleSet) -> st
                      for c, a, b in zip(before.output_names, was, now) if a != b)
 
 
+def _why_uncorrected(noise: Optional[NoiseModel]) -> str:
+    """Why ``--correct-roll-gust`` moved nothing, from the noise model it left."""
+    if noise is None or noise.roll_gust is None:
+        return ('the samples carry no roll-gust exposure (sampler.roll_gust false, or p_hat or '
+                'Cl not in the model)')
+    if noise.roll_gust_share >= MAX_ROLL_GUST_SHARE:
+        return 'the predicted gust hides the roll damping beyond the cap, which flags it instead'
+    return ('this flight predicts no roll gust (no measured wind, calm air, or a roll rate '
+            'that does not follow the gust)')
+
+
 def training_config(args: argparse.Namespace) -> TrainingConfig:
     """The parameter file's training settings with the command-line options applied."""
     config = training_config_from(node_values(args.vehicle, 'trainer', TRAINING_SPECS))
@@ -144,8 +157,7 @@ def run(args: argparse.Namespace) -> int:
         print(f'aero-sysid fit: roll-gust correction at the median condition: '
               f'{_moved_slopes(fitted, model, samples)}')
     elif args.correct_roll_gust:
-        print('aero-sysid fit: no roll-gust correction (no roll gust predicted, or one that '
-              'hides the damping beyond the cap)')
+        print(f'aero-sysid fit: no roll-gust correction: {_why_uncorrected(noise)}')
     # Recorded for replay and the estimator, which warn when their vehicle differs; save_model
     # refuses (writes nothing) a model that would not load.
     save_model(model.with_metadata(vehicle=vehicle.to_parameters()), args.model)
@@ -161,8 +173,8 @@ def run(args: argparse.Namespace) -> int:
     print('aero-sysid fit: derivatives at the median condition, ±2σ:')
     for line in derivative_verdicts(model, samples.select(model.input_names).inputs):
         print(f'  {line}')
-    try:
-        disagreements = slope_disagreements(model, samples)
+    try:   # the fit against least squares on the same data, before any correction of both
+        disagreements = slope_disagreements(fitted, samples)
     except ValueError as exc:
         disagreements = []
         print(f'aero-sysid fit: no slope check against least squares ({exc})')

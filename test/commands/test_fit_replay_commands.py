@@ -109,8 +109,12 @@ def test_replay_refuses_a_corrupt_model_without_output(bag, model, tmp_path):
 def test_fit_axes_lateral_and_replay_takes_the_names_from_the_model(bag, tmp_path):
     model = tmp_path / 'lateral.pt'
     result = _cli('fit', bag, '--vehicle', PARAMS, '--model', model, '--axes', 'lateral',
-                  '--hidden', '4', '--ensemble', '1', '--epochs', '5', '--seed', '3')
+                  '--hidden', '4', '--ensemble', '1', '--epochs', '5', '--seed', '3',
+                  '--correct-roll-gust')
     assert result.returncode == 0, result.stderr
+    # The package's simulator flies no rotational gusts, and its file says so
+    # (sampler.roll_gust false): nothing to correct, and fit says why.
+    assert 'no roll-gust correction: the samples carry no roll-gust exposure' in result.stdout
     m = load_model(model)
     assert (m.input_names, m.output_names) == AXES['lateral']
     # A parameter file that names no inputs or coefficients: replay uses the model's.

@@ -276,7 +276,7 @@ def test_the_roll_gusts_attenuation_is_predicted_where_the_airframe_feels_it(tmp
                      '--ensemble', '1', '--epochs', '50', '--correct-roll-gust']) == 0
     calm = capsys.readouterr().out
     assert "the air's own rotation" not in calm and 'predicts a roll gust' not in calm
-    assert 'no roll-gust correction' in calm            # asked for, nothing to correct
+    assert 'no roll-gust correction: this flight predicts no roll gust' in calm
     line = next(x for x in printed.splitlines() if x.strip().startswith('Cl/p_hat'))
     assert line.endswith('not identifiable'), line
     # Asked to correct, fit moves the slopes by the predicted shift: Cl_p̂ within 25 % of the
@@ -289,6 +289,9 @@ def test_the_roll_gusts_attenuation_is_predicted_where_the_airframe_feels_it(tmp
     assert 'the slopes are corrected for it' in printed_corrected
     moved = next(x for x in printed_corrected.splitlines() if 'roll-gust correction' in x)
     assert 'Cl/p_hat' in moved, moved
+    # The slope check compares the fit with least squares before either is corrected: the
+    # corrected slopes raise no disagreement of their own.
+    assert 'WARNING Cl/p_hat' not in printed_corrected
     model = load_model(corrected)
     p = model.input_names.index('p_hat')
     slope = model.evaluate_one(model.config.input_scaler.mean)[1][
