@@ -99,7 +99,7 @@ def roll_gust_note(share: float, sigma_w: float, *, corrected: bool = False) -> 
             f'cannot see, which hides {hidden}; {outcome})')
 
 
-def has_roll_gust(s: SampleSet) -> bool:
+def _has_roll_gust(s: SampleSet) -> bool:
     """Whether ``s`` carries the roll-gust exposure, p̂ among its inputs and Cl among outputs."""
     return (s.roll_gust is not None and 'p_hat' in s.input_names
             and 'Cl' in s.coefficient_names)
@@ -113,7 +113,7 @@ def roll_gust_bias(samples: SampleSet) -> Optional[RollGustBias]:
     Raises:
         ValueError: as :meth:`OlsModel.fit`.
     """
-    if not has_roll_gust(samples):           # no least-squares fit for nothing to say
+    if not _has_roll_gust(samples):           # no least-squares fit for nothing to say
         return None
     s = samples.subset(np.isfinite(samples.inputs).all(axis=1)
                        & np.isfinite(samples.coefficients).all(axis=1))
@@ -150,7 +150,7 @@ def solve(s: SampleSet, ols: OlsModel, spread: np.ndarray) -> Optional[RollGustB
     gust, or the residual has no room for its moment): the flight contradicts the prediction
     and the bias is 0.
     """
-    if not has_roll_gust(s):
+    if not _has_roll_gust(s):
         return None
     assert s.roll_gust is not None
     p, roll = s.input_names.index('p_hat'), s.coefficient_names.index('Cl')
@@ -162,7 +162,7 @@ def solve(s: SampleSet, ols: OlsModel, spread: np.ndarray) -> Optional[RollGustB
     none = np.zeros_like(slopes)
     if var_w <= 0.0:                          # no wind measured, or a constant one
         return RollGustBias(none, none, 0.0, 0.0, centre, 0.0)
-    exposure = s.roll_gust[np.isfinite(s.roll_gust).all(axis=1)]   # once, for every share
+    exposure = s.roll_gust[np.isfinite(s.roll_gust).all(axis=1)]   # measured rows, once
     estimate = abs(float(slopes[roll, p]))
     residual = float(ols.residual_std[roll]) ** 2
     var_g = roll_gust_variance(exposure, var_w)

@@ -32,8 +32,8 @@ MIL-F-8785C scale length L_w of the altitude. The airframe's roll follows a shar
 k = a / (a + c) of it (first-order roll mode a = |L_p|, gust break c), so the gyro's p̂ carries
 cov(p̂, p̂_g) = k var(p̂_g), and least squares on p̂ = p̂_a + p̂_g attenuates Cl_p̂ by
 f = cov(p̂⊥, p̂_g) / var(p̂⊥). :func:`roll_gust_exposure` holds the per-sample factors,
-:func:`roll_gust_covariance` the covariance they give; the uncertainty model turns it into the
-slopes' bias (:mod:`~aero_sysid.identification.uncertainty`).
+:func:`roll_gust_covariance` the covariance they give; :mod:`~aero_sysid.identification.roll_gust`
+turns it into the slopes' bias.
 """
 
 import math
@@ -109,26 +109,24 @@ def vertical_gust_variance(exposure: np.ndarray, runs: np.ndarray) -> float:
     return float(np.mean(centred ** 2))
 
 
-def roll_gust_variance(exposure: np.ndarray, variance: float) -> float:
-    """Mean var(p̂_g) of samples with roll-gust ``exposure`` (N, 4) in a gust of σ_w² ``variance``.
+def roll_gust_variance(measured: np.ndarray, variance: float) -> float:
+    """Mean var(p̂_g) of samples in a gust of σ_w² ``variance`` (m²/s²).
 
-    Over the samples with every factor measured; 0 with none.
+    ``measured`` (M, 4): the exposure rows with every factor measured (finite); 0 with none.
     """
-    have = np.isfinite(exposure).all(axis=1)
-    return variance * float(np.mean(exposure[have, 1])) if have.any() else 0.0
+    return variance * float(np.mean(measured[:, 1])) if len(measured) else 0.0
 
 
-def roll_gust_covariance(exposure: np.ndarray, cl_p_hat: float, variance: float) -> float:
-    """cov(p̂, p̂_g) of samples with roll-gust ``exposure`` (N, 4).
+def roll_gust_covariance(measured: np.ndarray, cl_p_hat: float, variance: float) -> float:
+    """cov(p̂, p̂_g) of samples with the exposure rows ``measured`` (M, 4, every factor finite).
 
-    ``cl_p_hat``: the roll damping; ``variance``: σ_w² (m²/s²). σ_w² ×
-    the mean over the samples with every factor measured of k var(p̂_g) / σ_w², with
-    k = a / (a + c), a = |Cl_p̂| × the damping gain, c the gust's break.
+    ``cl_p_hat``: the roll damping; ``variance``: σ_w² (m²/s²). σ_w² × the mean over the rows
+    of k var(p̂_g) / σ_w², with k = a / (a + c), a = |Cl_p̂| × the damping gain, c the gust's
+    break; 0 with no rows or no gust.
     """
-    have = np.isfinite(exposure).all(axis=1)
-    if not have.any() or variance <= 0.0:
+    if not len(measured) or variance <= 0.0:
         return 0.0
-    _, scale, gain, brk = exposure[have].T
+    _, scale, gain, brk = measured.T
     damping = abs(cl_p_hat) * gain
     return variance * float(np.mean(damping / (damping + brk) * scale))
 
