@@ -47,6 +47,9 @@ from aero_sysid.sampling.vehicle import Vehicle
 # MIL-F-8785C rotational-gust time constants, × b / V (s per (m / (m/s))).
 PITCH_LAG = 4.0 / math.pi
 YAW_LAG = 3.0 / math.pi
+# Lags (of the slower, pitch) a run's gust rates wait before they are given: the unknown
+# state the lags start from has decayed to e^-3 = 5 %.
+SETTLE_LAGS = 3.0
 # MIL-HDBK-1797 Dryden roll gust: σ_p = ROLL_STD σ_w / √(L_w b) (rad/s per m/s × m),
 # first-order break ROLL_BREAK V / √(L_w b) (rad/s).
 ROLL_STD = 1.9
@@ -146,44 +149,69 @@ def wind_rates(wind: np.ndarray, body_change: np.ndarray, rates: np.ndarray) -> 
 
 
 class GustRateFilter:
-    """Streaming (q_g, r_g) (rad/s) from the wind's rates of change, one sample at a time.
+    """Streaming (q_g, r_g) (rad/s) from the measured wind, one sample at a time.
 
-    ``span`` b (m); ``max_gap`` (s): a longer step between samples restarts the lags from the
-    new sample's value (the gradient of a stretch the sampler did not see is unknown).
+    The lags act on the wind's rate of change, which they never need as a derivative: over
+    each step between samples the wind is taken as a straight line (first-order hold), so its
+    rate is the step's difference quotient and the lag of that held rate is exact. A fitted
+    differentiator instead (the sampler's centred window) loses the gust's fast part: its
+    response falls below iω within the lags' band (on JSBSim's turbulence, T37, no sensor
+    noise, the reconstructed air-relative pitch rate was off by 2.7 % of the gust's variance
+    with it, 1.2 % without; docs/results.md).
+
+    ``span`` b (m); ``max_gap`` (s): a longer step between samples restarts the lags (the
+    gradient of a stretch the sampler did not see is unknown); :meth:`filter` says when a
+    restarted run's rates are given.
     """
 
     def __init__(self, span: float, max_gap: float) -> None:
         self.span = float(span)
         self.max_gap_ns = int(round(max_gap * NS_PER_S))
-        self._last_ns: Optional[int] = None
-        self._state = np.zeros(2)
+        self._last: Optional[tuple[int, np.ndarray, np.ndarray]] = None  # stamp, wind, ω
+        self._state: Optional[np.ndarray] = None
+        self._settled = 0.0                  # pitch lags since the run's first step
 
     def reset(self) -> None:
         """Forget the lags' state (the next sample starts them again)."""
-        self._last_ns = None
+        self._last = None
+        self._state = None
 
-    def filter(self, stamps_ns: np.ndarray, airspeed: np.ndarray,
-               wind_rates: np.ndarray) -> np.ndarray:
+    def filter(self, stamps_ns: np.ndarray, airspeed: np.ndarray, wind: np.ndarray,
+               rates: np.ndarray) -> np.ndarray:
         """(M, 2) gust rates q_g, r_g (rad/s) of consecutive samples.
 
-        ``stamps_ns`` (M,) increasing; ``airspeed`` (M,) m/s; ``wind_rates`` (M, 2): v̇_g, ẇ_g
-        (m/s², body FRD). The lags are exact for inputs held over each step. A sample without a
-        finite wind rate gets NaN (the sampler then drops it) and restarts the lags.
+        ``stamps_ns`` (M,) increasing; ``airspeed`` (M,) m/s; ``wind`` (M, 3) u_g, v_g, w_g
+        (m/s, body FRD); ``rates`` (M, 3) p, q, r (rad/s). The rate held over a step is
+        :func:`wind_rates` of the step's difference quotient and the mean of its ends' ω × W.
+        A run (the first sample, or after a gap longer than ``max_gap`` or a sample without a
+        finite wind) starts the lags from zero, the mean gust, at its first step, and its
+        samples get NaN (the sampler drops them) until :data:`SETTLE_LAGS` pitch lags have
+        passed: the state they started from is unknown (started at the first held rate
+        instead, c310's turbulent training flight had its largest input errors in that first
+        second, and least squares' Cm_q̂ came out −37 against −66 settled; docs/results.md).
         """
-        out = np.empty((len(stamps_ns), 2))
-        for i, (stamp, speed, (v_dot, w_dot)) in enumerate(zip(stamps_ns, airspeed, wind_rates)):
-            target = np.array([-w_dot / speed, v_dot / speed])
-            if not np.all(np.isfinite(target)):      # no wind measured: no gust, lags restart
-                self._last_ns = None
-                out[i] = np.nan
+        out = np.full((len(stamps_ns), 2), np.nan)
+        for i, (stamp, speed) in enumerate(zip(stamps_ns, airspeed)):
+            here, omega = np.asarray(wind[i], dtype=float), np.asarray(rates[i], dtype=float)
+            if not (np.all(np.isfinite(here)) and np.isfinite(speed)):
+                self.reset()                       # no wind measured: no gust, lags restart
                 continue
-            if self._last_ns is None or stamp - self._last_ns > self.max_gap_ns:
-                self._state = target
-            else:
-                step = (stamp - self._last_ns) / NS_PER_S
-                lags = np.array([PITCH_LAG, YAW_LAG]) * self.span / speed
-                decay = np.exp(-step / lags)
-                self._state = decay * self._state + (1.0 - decay) * target
-            self._last_ns = int(stamp)
-            out[i] = self._state
+            last = self._last
+            self._last = (int(stamp), here, omega)
+            if last is None or stamp - last[0] > self.max_gap_ns or stamp <= last[0]:
+                self._state = None
+                continue
+            step = (stamp - last[0]) / NS_PER_S
+            change = np.tile((here[1:] - last[1][1:]) / step, (2, 1))
+            rate = wind_rates(np.stack([last[1], here]), change,        # v̇_g, ẇ_g
+                              np.stack([last[2], omega])).mean(axis=0)
+            target = np.array([-rate[1] / speed, rate[0] / speed])
+            lags = np.array([PITCH_LAG, YAW_LAG]) * self.span / speed
+            if self._state is None:                # the run's first step: the lags start
+                self._state, self._settled = np.zeros(2), 0.0     # from the mean, no gust
+            decay = np.exp(-step / lags)
+            self._state = decay * self._state + (1.0 - decay) * target
+            self._settled += step / lags[0]
+            if self._settled >= SETTLE_LAGS:
+                out[i] = self._state
         return out

@@ -44,7 +44,7 @@ from aero_sysid.sampling.differentiation import (
     smoothing_gain,
     StreamingDifferentiator,
 )
-from aero_sysid.sampling.gusts import GustRateFilter, roll_gust_exposure, wind_rates
+from aero_sysid.sampling.gusts import GustRateFilter, roll_gust_exposure
 from aero_sysid.sampling.rates import stream_periods
 from aero_sysid.sampling.samples import (
     ALL_COEFFICIENTS,
@@ -123,8 +123,8 @@ class SamplerConfig:
     relation between them is kept while the sensor noise of both (noise on the inputs biases
     every slope toward zero) is cut. The streaming :class:`CoefficientSampler` (the live nodes,
     ``replay``) does not smooth: its samples are used as they come.
-    ``with_coefficients=False``: inputs only (differentiation only if 'alpha_dot_hat' or a
-    rotational-gust input is an input). The rotational-gust inputs make ``air_velocity``
+    ``with_coefficients=False``: inputs only (differentiation only if 'alpha_dot_hat' is an
+    input). The rotational-gust inputs make ``air_velocity``
     required (they are the measured wind's).
     ``use_air_velocity``/``use_thrust``: require the optional topic (True), ignore it (False), or
     use it from its first message on (None). With None and coefficients, the first ``max_gap``
@@ -221,8 +221,12 @@ class SamplerConfig:
 
     @property
     def differentiates(self) -> bool:
-        """Whether samples need ṗ, q̇, ṙ, α̇ or the wind's rates (the differentiator's delay)."""
-        return self.with_coefficients or 'alpha_dot_hat' in self.inputs or bool(self.gust_inputs)
+        """Whether samples need ṗ, q̇, ṙ or α̇ (the differentiator's delay).
+
+        The rotational-gust inputs do not: their lags take the wind's change between
+        consecutive samples (:class:`~aero_sysid.sampling.gusts.GustRateFilter`).
+        """
+        return self.with_coefficients or 'alpha_dot_hat' in self.inputs
 
     @property
     def needs_rates(self) -> bool:
@@ -584,8 +588,6 @@ class CoefficientSampler:
                 ready.append(((state, air), None))
             else:
                 signals = np.append(state.values['imu'][:3], air.alpha)  # p, q, r, α
-                if self._gust is not None and air.wind is not None:         # v_g, w_g
-                    signals = np.append(signals, air.wind[1:])
                 ready += self._differentiator.push(state.stamp_ns, signals, (state, air))
         return self._samples(ready)
 
@@ -673,9 +675,12 @@ class CoefficientSampler:
             mass = np.where(np.isfinite(mass), mass, self.vehicle.mass)
         self._prune_held(int(stamps[-1]))
         controls = np.array([s.values['controls'] for s in states]) if self._controls else None
-        gust = (None if self._gust is None or derivatives is None
-                else self._gust.filter(stamps, airspeed, wind_rates(
-                    np.array([a.wind for a in air]), derivatives[:, 4:6], rates)))
+        settling = np.zeros(len(states), dtype=bool)   # gust lags restarted, not settled
+        gust = None
+        if self._gust is not None:
+            wind = np.array([a.wind for a in air], dtype=float)
+            gust = self._gust.filter(stamps, airspeed, wind, rates)
+            settling = np.isnan(gust).any(axis=1) & np.isfinite(wind).all(axis=1)
         inputs = kinematics.model_inputs(
             self.input_names, self.vehicle, airspeed=airspeed, alpha=alpha,
             beta=np.array([a.beta for a in air]), rates=rates,
@@ -709,6 +714,10 @@ class CoefficientSampler:
             finite &= np.isfinite(coefficients).all(axis=1)
         out = []
         for i, state in enumerate(states):
+            if settling[i]:
+                self._drop('gust_settling', f'sample at {state.stamp_ns / NS_PER_S:.6f} s: the '
+                           'rotational-gust lags are settling after a restart')
+                continue
             if not finite[i]:
                 self._drop('nan', f'sample at {state.stamp_ns / NS_PER_S:.6f} s: non-finite '
                            'input or coefficient')

@@ -15,7 +15,7 @@ from aero_sysid.estimation.replay import replay_bag
 from aero_sysid.identification.checkpoint import save_model
 from aero_sysid.messages.bagio import BagWriter
 from aero_sysid.messages.frames import frd_to_flu
-from aero_sysid.sampling.gusts import GustRateFilter, PITCH_LAG, wind_rates, YAW_LAG
+from aero_sysid.sampling.gusts import GustRateFilter, PITCH_LAG, SETTLE_LAGS, wind_rates, YAW_LAG
 from aero_sysid.sampling.sampler import CoefficientSampler, sample_bag, SamplerConfig
 
 from flight_messages import AnalyticFlight, NS, odom, TEST_VEHICLE
@@ -24,31 +24,79 @@ from model_factories import fitted_model
 SPAN = 10.0
 
 
-def test_the_lags_follow_a_step_in_closed_form():
+def _wind(v: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """(N, 3) body FRD wind with no u component."""
+    return np.column_stack([np.zeros_like(v), v, w])
+
+
+def test_the_lags_follow_a_wind_ramp_in_closed_form():
     speed = 50.0
     stamps = np.arange(0, 400) * 10_000_000                    # 100 Hz, 4 s
-    rates = np.zeros((len(stamps), 2))
-    rates[100:] = (2.0, 3.0)                                     # v̇_g, ẇ_g from t = 1 s
-    out = GustRateFilter(SPAN, max_gap=0.1).filter(stamps, np.full(len(stamps), speed), rates)
-    t = (stamps[100:] - stamps[99]) / NS
+    t = stamps / NS
+    start = t[99]
+    ramp = np.maximum(t - start, 0.0)                            # v̇_g = 2, ẇ_g = 3 from t[99]
+    out = GustRateFilter(SPAN, max_gap=0.1).filter(
+        stamps, np.full(len(stamps), speed), _wind(2.0 * ramp, 3.0 * ramp), np.zeros((400, 3)))
+    after = t[100:] - start
     tau_q, tau_r = PITCH_LAG * SPAN / speed, YAW_LAG * SPAN / speed
-    # A step held over each 10 ms step is integrated exactly, so the closed form holds to
-    # rounding (1e-12 of the 0.06 rad/s step).
-    np.testing.assert_allclose(out[100:, 0], -3.0 / speed * (1 - np.exp(-t / tau_q)), atol=1e-12)
-    np.testing.assert_allclose(out[100:, 1], 2.0 / speed * (1 - np.exp(-t / tau_r)), atol=1e-12)
-    assert np.all(out[:100] == 0.0)
+    # A straight-line wind has its exact rate in each step's difference quotient, and a rate
+    # held over the step is integrated exactly: the closed form holds to rounding (1e-12 of
+    # the 0.06 rad/s step).
+    np.testing.assert_allclose(out[100:, 0], -3.0 / speed * (1 - np.exp(-after / tau_q)),
+                               atol=1e-12)
+    np.testing.assert_allclose(out[100:, 1], 2.0 / speed * (1 - np.exp(-after / tau_r)),
+                               atol=1e-12)
+    # The lags start from zero at the first step and give nothing for SETTLE_LAGS pitch lags
+    # (0.76 s here): the samples up to t = 0.77 s are NaN, the still air after them zero.
+    settled = t - t[0] >= SETTLE_LAGS * tau_q + 1e-9
+    assert np.all(np.isnan(out[~settled])) and np.all(np.isfinite(out[settled]))
+    assert np.count_nonzero(~settled) == 77
+    np.testing.assert_array_equal(out[settled & (t <= start)], 0.0)
 
 
 def test_a_gap_or_a_sample_without_wind_restarts_the_lags():
     f = GustRateFilter(SPAN, max_gap=0.1)
-    speed = np.full(3, 40.0)
-    f.filter(np.array([0, 10_000_000, 20_000_000]), speed, np.zeros((3, 2)))
-    after_gap = f.filter(np.array([500_000_000]), speed[:1], np.array([[4.0, 8.0]]))
-    np.testing.assert_array_equal(after_gap, [[-8.0 / 40.0, 4.0 / 40.0]])
-    missing = f.filter(np.array([510_000_000, 520_000_000]), speed[:2],
-                       np.array([[np.nan, np.nan], [1.0, 2.0]]))
-    assert np.all(np.isnan(missing[0]))
-    np.testing.assert_array_equal(missing[1], [-2.0 / 40.0, 1.0 / 40.0])
+    speed = 40.0
+    tau_q = PITCH_LAG * SPAN / speed                             # 0.32 s: 96 steps settle
+    n = 200
+    steady = f.filter(np.arange(n) * 10_000_000, np.full(n, speed), np.zeros((n, 3)),
+                      np.zeros((n, 3)))
+    assert np.all(np.isfinite(steady[96:]))
+    # After a gap the lags start again from zero, and their rates are given once settled:
+    # a wind ramping at (v̇, ẇ) = (4, 8) m/s² from the gap on gives the closed form's
+    # −8/40 (1 − e^(−t/τ_q)) there, t from the restarted run's first sample.
+    t = np.arange(n) * 0.01
+    stamps = 5_000_000_000 + np.arange(n) * 10_000_000
+    after_gap = f.filter(stamps, np.full(n, speed), _wind(1.0 + 4.0 * t, 2.0 + 8.0 * t),
+                         np.zeros((n, 3)))
+    settled = t >= SETTLE_LAGS * tau_q + 1e-9
+    assert np.all(np.isnan(after_gap[~settled]))
+    np.testing.assert_allclose(after_gap[settled, 0],
+                               -8.0 / speed * (1 - np.exp(-t[settled] / tau_q)), rtol=1e-9)
+    # A sample without wind restarts them too.
+    wind = _wind(np.ones(n), np.ones(n))
+    wind[0] = np.nan
+    missing = f.filter(stamps + 4_000_000_000, np.full(n, speed), wind, np.zeros((n, 3)))
+    assert np.all(np.isnan(missing[:97])) and np.all(missing[97:] == 0.0)
+
+
+def test_a_steady_wind_seen_from_a_turning_body_gives_no_gust():
+    # A wind fixed in the world, seen from a body pitching at 0.3 rad/s, turns in body axes:
+    # the lags must see none of it. The ω × W term is averaged over each 10 ms step, exact to
+    # second order: the residue is ~(q h)² / 12 of q u / V (1e-6 of the 0.045 rad/s it
+    # cancels; 1e-6 rad/s is far below it).
+    t = np.arange(0, 300) * 0.01
+    theta = 0.3 * t
+    world = np.array([5.0, 2.0])                                 # north, down (m/s)
+    u = np.cos(theta) * world[0] - np.sin(theta) * world[1]
+    w = np.sin(theta) * world[0] + np.cos(theta) * world[1]
+    wind = np.column_stack([u, np.zeros_like(t), w])
+    rates = np.column_stack([np.zeros_like(t), np.full_like(t, 0.3), np.zeros_like(t)])
+    out = GustRateFilter(SPAN, max_gap=0.1).filter((t * NS).astype(np.int64),
+                                                   np.full(len(t), 50.0), wind, rates)
+    given = np.isfinite(out).all(axis=1)
+    assert given.sum() > 200                        # all but the lags' settling
+    np.testing.assert_allclose(out[given], 0.0, atol=1e-6)
 
 
 @dataclass(frozen=True)
@@ -113,18 +161,38 @@ def test_sampled_gust_inputs_follow_the_wind_lag_equations():
     speed = x[keep, 1]
     expected_q = reference[:, 0] * TEST_VEHICLE.chord / (2 * speed)
     expected_r = reference[:, 1] * TEST_VEHICLE.span / (2 * speed)
-    # The sampler holds each wind rate over its 10 ms step where the reference integrates
-    # the continuous lag: it runs half a step ahead, ω·T/2 = 1.3 % of the amplitude at 2.6 rad/s;
-    # the 11-sample cubic's derivative error on these sinusoids is ~1e-7. 3 % of the
-    # amplitude covers the first with margin and is far below a sign or lag error (100 %, 30 %).
+    # The sampler takes the wind's change over each 10 ms step (exact for a straight line) and
+    # integrates the lag of that held rate exactly; on these sinusoids what is left is second
+    # order in ω·h, (ω·h)² = 7e-4 at 2.6 rad/s (measured: 2.2e-4 of the amplitude). 0.2 % of
+    # the amplitude covers it with margin and fails a rate held half a step off (ω·h/2 = 1.3 %,
+    # what a differentiated wind held over the step gave) as well as a sign or lag error.
     for got, want in ((x[keep, 0], expected_q), (x[keep, 2], expected_r)):
         amplitude = np.max(np.abs(want))
         assert amplitude > 0
-        np.testing.assert_allclose(got, want, atol=0.03 * amplitude)
+        np.testing.assert_allclose(got, want, atol=0.002 * amplitude)
     # Etkin's sign: a vertical wind growing along the path is a nose-down air rotation. The
     # lag's phase (atan(ωτ) = 25° at 2.6 rad/s) leaves a correlation of about cos 25° = 0.9
     # with the unlagged rate; the wrong sign would give -0.9.
     assert np.corrcoef(x[keep, 0], -flight.wind_dot(t[keep])[:, 2])[0, 1] > 0.5
+
+
+def test_the_sampler_drops_a_runs_first_lags_as_settling():
+    flight = GustyFlight()
+    config = SamplerConfig(inputs=('q_gust_hat', 'airspeed'), with_coefficients=False,
+                           use_air_velocity=True)
+    sampler = CoefficientSampler(TEST_VEHICLE, config)
+    messages = list(flight.messages({'imu': 0.01, 'odom': 0.01, 'air_velocity': 0.01}, 3.0))
+    samples = [s for kind, _, msg in messages for s in sampler.add(kind, msg)] + sampler.flush()
+    # No differentiator (inputs only): the samples start where the lags have settled, three
+    # pitch lags after the first aligned state (0.6 s here), and each state before is counted.
+    speed = samples[0].inputs[1]
+    settle = SETTLE_LAGS * PITCH_LAG * TEST_VEHICLE.span / speed
+    start = min(t for _, t, _ in messages) / NS
+    # The first state has no step behind it; the settling ends within the step that
+    # completes three lags: one 10 ms step either way.
+    assert samples[0].stamp - start == pytest.approx(settle + 0.01, abs=0.01)
+    assert sampler.counters['gust_settling'] == pytest.approx(settle / 0.01, abs=1.0)
+    assert sampler.counters['samples'] == len(samples) > 200
 
 
 def test_the_cross_product_removes_a_steady_wind_seen_from_a_turning_body():

@@ -223,10 +223,11 @@ def test_gust_inputs_carry_the_air_rotation_the_gyro_misses(pa28_folder, group, 
     assert np.all(perfect.inputs[:, names.index(gust)] == 0.0)
     # JSBSim turns its rotational gusts into body axes from the wind's azimuth, not the
     # flight path's, so their sign depends on the heading (docs/results.md): |r| is judged.
-    # Measured on this flight: -0.94 (pitch), +0.89 (yaw), where the gyro's rate correlates
-    # with the air-relative one at 0.28 and 0.70 only. 0.8 leaves room for the sensor noise on
-    # the two velocities whose difference is differentiated; without the input the figure
-    # does not exist (0).
+    # Measured on this flight: -0.96 (pitch), +0.94 (yaw; -0.94 and +0.89 with the lags fed
+    # by the differentiated wind and started at its first rate), where the gyro's rate
+    # correlates with the air-relative one at 0.28 and 0.70 only. 0.8 leaves room for the
+    # sensor noise on the two velocities whose change the lags take; without the input the
+    # figure does not exist (0).
     r = np.corrcoef(estimate, missed)[0, 1]
     assert abs(r) > 0.8, r
     # In calm air they would be sensor noise only: the study leaves them out there.
@@ -308,7 +309,13 @@ def test_the_roll_gusts_attenuation_is_predicted_where_the_airframe_feels_it(tmp
     assert note.split('fit: ')[1] in capsys.readouterr().out
     report = json.loads((tmp_path / 'quality' / 'quality.json').read_text())
     assert abs(report['roll_gust_share'] - 0.66) < 0.1
-    assert report['vertical_gust_std'] == pytest.approx(sigma_w, rel=1e-6)
+    # The axis set's samples: without the gust inputs, whose lags drop each run's first sample.
+    group = SHORT.group('lateral')
+    plain = replace(group, inputs=tuple(n for n in group.inputs if not n.endswith('_gust_hat')))
+    samples = of.training_samples(paths['train'], offline_settings(tmp_path / of.VEHICLE_FILE),
+                                  plain)[0]
+    assert report['vertical_gust_std'] == pytest.approx(
+        roll_gust_bias(samples).vertical_gust_std, rel=1e-12)
     # pa28's tables use the inertial rate, so its roll rate does not follow the predicted
     # gust (the attenuation it would cause is far above 1 even at the estimate's damping):
     # the flight contradicts the prediction and the term is dropped; its OLS Cl_p̂ is right
