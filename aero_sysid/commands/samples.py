@@ -40,11 +40,11 @@ from aero_sysid.sampling.vehicle import SensorGeometry, Vehicle
 
 NODE_NAME = 'sampler'    # the section the offline commands read, as the live sampler node does
 # Spread of a gust input over its rate's, measured on JSBSim's development aircraft (100 s
-# cards, realistic sensor noise): calm air 0.14-0.52 (the wind sensors' noise, lagged),
-# moderate turbulence 0.99-2.15. Printed with the figures, so a reader can place a flight;
-# above GUST_HINT (between the two) fit suggests listing the gust inputs.
-GUST_SCALE_NOTE = ("JSBSim: calm air 0.14-0.52, the wind sensors' noise; "
-                   'moderate turbulence 0.99-2.15')
+# cards, realistic sensor noise, the training flights): calm air 0.13-0.32 (the wind sensors'
+# noise, lagged), moderate turbulence 0.99-2.20. Printed with the figures, so a reader can
+# place a flight; above GUST_HINT (between the two) fit suggests listing the gust inputs.
+GUST_SCALE_NOTE = ("JSBSim: calm air 0.13-0.32, the wind sensors' noise; "
+                   'moderate turbulence 0.99-2.20')
 GUST_HINT = 0.75
 @dataclass(frozen=True)
 class OfflineSettings:

@@ -83,8 +83,8 @@ def test_a_gap_or_a_sample_without_wind_restarts_the_lags():
 def test_a_steady_wind_seen_from_a_turning_body_gives_no_gust():
     # A wind fixed in the world, seen from a body pitching at 0.3 rad/s, turns in body axes:
     # the lags must see none of it. The ω × W term is averaged over each 10 ms step, exact to
-    # second order: the residue is ~(q h)² / 12 of q u / V (1e-6 of the 0.045 rad/s it
-    # cancels; 1e-6 rad/s is far below it).
+    # second order: the residue is ~(q h)² / 12 = 8e-7 of the q u / V = 0.03 rad/s it
+    # cancels, 2e-8 rad/s; 1e-6 rad/s leaves margin and fails an uncancelled turn by 3e4.
     t = np.arange(0, 300) * 0.01
     theta = 0.3 * t
     world = np.array([5.0, 2.0])                                 # north, down (m/s)

@@ -268,8 +268,9 @@ def test_the_roll_gusts_attenuation_is_predicted_where_the_airframe_feels_it(tmp
                      '--ensemble', '1', '--epochs', '50']) == 0
     printed = capsys.readouterr().out
     note = next(x for x in printed.splitlines() if 'predicts a roll gust' in x)
-    # The lateral axis set has no r_gust_hat: fit names it (its spread measured 1.41x r_hat's;
-    # the hint's threshold is 0.75, calm air's sensor noise at most 0.52). On the calm flight
+    # The lateral axis set has no r_gust_hat: fit names it (moderate turbulence gives 0.99-2.20
+    # of r_hat's spread on the study's flights; the hint's threshold is 0.75, calm air's sensor
+    # noise at most 0.32). On the calm flight
     # neither the hint nor the roll gust appears.
     assert 'unless sampler.inputs lists r_gust_hat' in printed
     assert cli.main(['fit', str(paths['calm']), '--vehicle', str(tmp_path / of.VEHICLE_FILE),
@@ -309,7 +310,7 @@ def test_the_roll_gusts_attenuation_is_predicted_where_the_airframe_feels_it(tmp
     assert note.split('fit: ')[1] in capsys.readouterr().out
     report = json.loads((tmp_path / 'quality' / 'quality.json').read_text())
     assert abs(report['roll_gust_share'] - 0.66) < 0.1
-    # The axis set's samples: without the gust inputs, whose lags drop each run's first sample.
+    # The axis set's samples: without the gust inputs, whose lags drop each run's first 0.4 s.
     group = SHORT.group('lateral')
     plain = replace(group, inputs=tuple(n for n in group.inputs if not n.endswith('_gust_hat')))
     samples = of.training_samples(paths['train'], offline_settings(tmp_path / of.VEHICLE_FILE),
