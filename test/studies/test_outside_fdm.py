@@ -65,12 +65,13 @@ def test_network_is_not_worse_than_ols_on_the_calm_flight(pa28, coefficient):
     net, ols = (main.scores[m].nrms[coefficient] for m in ('network', 'ols'))
     se = nrms_difference_standard_error(main, coefficient)
     # Two standard errors of the network − OLS NRMS difference on this flight (the amount it
-    # would move on another flight of the same card), plus 1e-7 relative: where the guard kept
+    # would move on another flight of the same card), plus 1e-6 relative: where the guard kept
     # OLS the two are the same linear model, one carried through the network's scalers and
-    # torch's kernels; that round trip moved the NRMS by 7.9e-9 relative with
-    # MKL_CBWR=COMPATIBLE (the regressors are ill-conditioned), and 1e-7 is still far below
-    # any real loss (a standard error here is >= 1e-3 of the figure).
-    assert net <= ols + 2.0 * se + 1e-7 * ols
+    # torch's kernels; that round trip moved CL's NRMS by +1.6e-7 relative with
+    # MKL_CBWR=COMPATIBLE and by -5.6e-8 natively and with AVX2 (the regressors, gust inputs
+    # among them, are ill-conditioned), and 1e-6 is still far below any real loss (a standard
+    # error here is >= 1e-3 of the figure).
+    assert net <= ols + 2.0 * se + 1e-6 * ols
 
 
 @pytest.mark.parametrize('coefficient', ['CL', 'Cm'])
