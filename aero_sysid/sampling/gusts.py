@@ -167,6 +167,7 @@ class GustRateFilter:
     def __init__(self, span: float, max_gap: float) -> None:
         self.span = float(span)
         self.max_gap_ns = int(round(max_gap * NS_PER_S))
+        self._lag_lengths = np.array([PITCH_LAG, YAW_LAG]) * self.span   # τ × V (m)
         self._last: Optional[tuple[int, np.ndarray, np.ndarray]] = None  # stamp, wind, ω
         self._state: Optional[np.ndarray] = None
         self._settled = 0.0                  # pitch lags since the run's first step
@@ -206,7 +207,7 @@ class GustRateFilter:
             rate = wind_rates(np.stack([last[1], here]), change,        # v̇_g, ẇ_g
                               np.stack([last[2], omega])).mean(axis=0)
             target = np.array([-rate[1] / speed, rate[0] / speed])
-            lags = np.array([PITCH_LAG, YAW_LAG]) * self.span / speed
+            lags = self._lag_lengths / speed
             if self._state is None:                # the run's first step: the lags start
                 self._state, self._settled = np.zeros(2), 0.0     # from the mean, no gust
             decay = np.exp(-step / lags)
