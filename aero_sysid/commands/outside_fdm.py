@@ -5,7 +5,8 @@ both models per group and training seed, and writes ``outside_fdm.json``, ``outs
 (the table) and ``outside_fdm.png`` to ``--out`` (see :mod:`aero_sysid.studies.outside_fdm`);
 with ``--calibration`` also ``outside_fdm_calibration.md`` (the σ coverage table, in the JSON too)
 and, with ``--repeats N``, ``outside_fdm_repeats.md`` and ``.png`` (the σ scored across N
-more training pairs).
+more training pairs, and the network against OLS fitted to each; ``outside_fdm_paired.png``
+the latter's mean differences).
 """
 
 import argparse
@@ -17,8 +18,10 @@ from aero_sysid.errors import AeroSysidError, ConfigError
 from aero_sysid.studies.outside_fdm import (
     figure,
     format_calibration_table,
+    format_paired_table,
     format_repeats_table,
     format_table,
+    paired_figure,
     repeats_figure,
     run_study,
     StudyConfig,
@@ -28,6 +31,7 @@ from aero_sysid.studies.outside_fdm import (
 SUMMARY, TABLE, FIGURE = 'outside_fdm.json', 'outside_fdm.md', 'outside_fdm.png'
 CALIBRATION_TABLE = 'outside_fdm_calibration.md'
 REPEATS_TABLE, REPEATS_FIGURE = 'outside_fdm_repeats.md', 'outside_fdm_repeats.png'
+PAIRED_FIGURE = 'outside_fdm_paired.png'
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -60,7 +64,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              '(as fit --correct-roll-gust)')
     parser.add_argument('--repeats', type=int, default=0, metavar='N',
                         help='with --calibration, fly the training pair N more times (new noise '
-                             'and turbulence) and score the σ across those flights')
+                             'and turbulence), score the σ across those flights and compare '
+                             'the network with OLS on each')
     parser.add_argument('--calibration', action='store_true',
                         help='also fly a turbulent check flight and score the coverage of the '
                              "networks' 90%% intervals on it and on the calm flight")
@@ -94,11 +99,15 @@ def run(args: argparse.Namespace) -> int:
             atomic_write_text(out / CALIBRATION_TABLE, calibration + '\n')
             written.append(out / CALIBRATION_TABLE)
         if config.repeats:
-            repeats = format_repeats_table(result['repeats'])
+            repeats = (format_repeats_table(result['repeats'])
+                       + '\n\nNetwork against OLS on the calm flight, fitted to each '
+                       'repeated training pair:\n\n'
+                       + format_paired_table(result['repeat_figures']))
             print(repeats)
             atomic_write_text(out / REPEATS_TABLE, repeats + '\n')
             repeats_figure(result['repeats'], out / REPEATS_FIGURE)
-            written += [out / REPEATS_TABLE, out / REPEATS_FIGURE]
+            paired_figure(result['repeat_figures'], out / PAIRED_FIGURE)
+            written += [out / REPEATS_TABLE, out / REPEATS_FIGURE, out / PAIRED_FIGURE]
         atomic_write_text(out / SUMMARY, json.dumps(to_json(result), indent=2) + '\n')
     except OSError as exc:
         raise AeroSysidError(f'cannot write to {out}: {exc}') from exc

@@ -40,7 +40,11 @@ Per-sample coverage on one flight is 0 or 1 wherever the error is steady, which 
 errors mostly are. With ``StudyConfig.repeats`` the training pair is flown that many more
 times (:data:`REPEAT_SEEDS`: new noise and turbulence, the same card), a network fitted to each
 (training seed = repeat) and scored on the same checks: coverage over flights
-(:func:`format_repeats_table`).
+(:func:`format_repeats_table`). OLS is fitted to each repeated pair too, and both are scored
+on the calm flight as the study's fits are: the network − OLS difference of each figure, with
+its standard error over the flights (:func:`format_paired_table`), is the comparison whose
+error includes what another flight would change, which the per-flight standard error (the
+scoring samples' bootstrap, the models fixed) does not.
 """
 
 from dataclasses import dataclass, field, replace
@@ -380,23 +384,29 @@ def _median_absolute(evaluation: Evaluation, method: str, name: str) -> float:
 
 
 def figures(aircraft: str, group: str, seed: int, main: Evaluation,
-            perfect: Evaluation) -> list[Score]:
-    """Every figure of one fit: NRMS per coefficient, linear-region error per derivative."""
+            perfect: Optional[Evaluation]) -> list[Score]:
+    """Every figure of one fit: NRMS per coefficient, linear-region error per derivative.
+
+    ``perfect``: the perfect-label network's evaluation; None (the repeated flights, which fit
+    none): its figures are NaN.
+    """
+    def limit(pick: Callable[[Evaluation], float]) -> float:
+        return pick(perfect) if perfect is not None else math.nan
     out = []
     for c in main.flight.samples.coefficient_names:
         out.append(Score(aircraft, group, f'nrms_{c}', seed,
                            {'network': main.scores['network'].nrms[c],
                             'ols': main.scores['ols'].nrms[c],
-                            'perfect': perfect.scores['network'].nrms[c]},
+                            'perfect': limit(lambda e: e.scores['network'].nrms[c])},
                            standard_error=nrms_difference_standard_error(main, c)))
     for k in main.flight.reference:
         out.append(Score(aircraft, group, k, seed,
                            {'network': main.scores['network'].linear[k],
                             'ols': main.scores['ols'].linear[k],
-                            'perfect': perfect.scores['network'].linear[k]},
+                            'perfect': limit(lambda e: e.scores['network'].linear[k])},
                            {'network': _median_absolute(main, 'network', k),
                             'ols': _median_absolute(main, 'ols', k),
-                            'perfect': _median_absolute(perfect, 'network', k)},
+                            'perfect': limit(lambda e: _median_absolute(e, 'network', k))},
                            linear_difference_standard_error(main, k)))
     return out
 
@@ -423,22 +433,30 @@ def calibration_figures(aircraft: str, group: str, seed: int, model: AeroModel,
             for name, flight in checks.items()]
 
 
-def run_aircraft(aircraft: str, folder: Path, config: StudyConfig, *,
-                 progress: Optional[Progress] = None
-                 ) -> tuple[list[Score], list[Calibration], list[Calibration], dict[str, Any]]:
-    """Fly (or reuse) the flights of ``aircraft`` in ``folder``; fit and score every group/seed.
+@dataclass
+class AircraftRun:
+    """What :func:`run_aircraft` measured on one aircraft.
 
-    Returns the figures, the calibration (empty without ``config.calibration``), the repeated
-    pairs' calibration (``seed`` the repeat; empty without ``config.repeats``) and timings (s
-    per fit, samples per fit).
+    ``figures``: the study's fits on the calm flight; ``calibration``: their σ on the
+    checks (empty without ``StudyConfig.calibration``); ``repeats`` and ``repeat_figures``: the
+    same for the network and OLS of each repeated training pair (``seed`` the repeat; empty
+    without ``StudyConfig.repeats``); ``timing``: s per fit, samples per fit.
     """
+
+    figures: list[Score] = field(default_factory=list)
+    calibration: list[Calibration] = field(default_factory=list)
+    repeats: list[Calibration] = field(default_factory=list)
+    repeat_figures: list[Score] = field(default_factory=list)
+    timing: dict[str, Any] = field(default_factory=dict)
+
+
+def run_aircraft(aircraft: str, folder: Path, config: StudyConfig, *,
+                 progress: Optional[Progress] = None) -> AircraftRun:
+    """Fly (or reuse) the flights of ``aircraft`` in ``folder``; fit and score every group/seed."""
     paths = fly_flights(aircraft, folder, config, progress=progress)
     pairs = repeat_flights(aircraft, folder, config, progress=progress)
     settings = offline_settings(folder / VEHICLE_FILE)
-    out: list[Score] = []
-    calibration: list[Calibration] = []
-    repeated: list[Calibration] = []
-    timing: dict[str, Any] = {}
+    run = AircraftRun()
     for name in GROUPS:
         group = config.group(name)
         samples, perfect = training_samples(paths['train'], settings, group)
@@ -447,10 +465,7 @@ def run_aircraft(aircraft: str, folder: Path, config: StudyConfig, *,
         check = check_flight(paths['calm'], settings, group)
         checks = ({c: check_flight(paths[f], settings, group)
                    for c, f in CALIBRATION_CHECKS.items()} if config.calibration else {})
-        ols = OlsModel.fit(samples)
-        gust = roll_gust_bias(samples) if config.roll_gust_correction else None
-        if gust is not None and gust.correctable:
-            ols = ols.shifted(gust.shift, gust.centre)
+        ols = _ols(samples, config)
         for seed in config.seeds:
             training = replace(group.training(config.training), seed=seed)
             start = time.perf_counter()
@@ -461,9 +476,9 @@ def run_aircraft(aircraft: str, folder: Path, config: StudyConfig, *,
                                        correct_roll_gust=config.roll_gust_correction)
             main = evaluate(Fit(network, ols, report, len(samples)), check)
             ideal = evaluate(Fit(best, ols, report, len(perfect)), check)
-            out += figures(aircraft, name, seed, main, ideal)
-            calibration += calibration_figures(aircraft, name, seed, network, checks)
-            timing.setdefault(name, []).append(
+            run.figures += figures(aircraft, name, seed, main, ideal)
+            run.calibration += calibration_figures(aircraft, name, seed, network, checks)
+            run.timing.setdefault(name, []).append(
                 {'seed': seed, 'fit_s': seconds, 'samples': len(samples),
                  'epochs': report.epochs, 'ols_kept': list(report.fallback_outputs)})
             if progress is not None:
@@ -471,40 +486,47 @@ def run_aircraft(aircraft: str, folder: Path, config: StudyConfig, *,
                 progress(f'{aircraft} {name} seed {seed}: fit {seconds:.1f} s, '
                          f'{report.epochs} epochs, OLS kept for {kept}')
         for r, pair in enumerate(pairs):
-            repeated += calibration_figures(aircraft, name, r,
-                                            _repeat_model(pair, settings, group, config, r),
-                                            checks)
+            fit = _repeat_fit(pair, settings, group, config, r)
+            run.repeats += calibration_figures(aircraft, name, r, fit.network, checks)
+            run.repeat_figures += figures(aircraft, name, r, evaluate(fit, check), None)
             if progress is not None:
                 progress(f'{aircraft} {name} repeat {r}: fitted and scored')
-    return out, calibration, repeated, timing
+    return run
 
 
-def _repeat_model(pair: dict[str, Path], settings: OfflineSettings, group: Group,
-                  config: StudyConfig, repeat: int) -> AeroModel:
-    """The network of one repeated training pair, with its noise model (training seed: repeat)."""
+def _ols(samples: SampleSet, config: StudyConfig) -> OlsModel:
+    """OLS on ``samples``, its slopes moved by the roll gust's bias with the correction."""
+    ols = OlsModel.fit(samples)
+    gust = roll_gust_bias(samples) if config.roll_gust_correction else None
+    if gust is not None and gust.correctable:
+        ols = ols.shifted(gust.shift, gust.centre)
+    return ols
+
+
+def _repeat_fit(pair: dict[str, Path], settings: OfflineSettings, group: Group,
+                config: StudyConfig, repeat: int) -> Fit:
+    """Both models of one repeated training pair (training seed: repeat).
+
+    The network carries the noise model of its samples, as the study's networks do.
+    """
     samples = training_samples(pair['train'], settings, group)[0]
     validation = (training_samples(pair['validation'], settings, group)[0]
                   if config.guard == 'flight' else None)
     training = replace(group.training(config.training), seed=repeat)
-    network, _ = fit_model(samples, training, validation=validation)
-    return with_uncertainty(network, samples, correct_roll_gust=config.roll_gust_correction)
+    network, report = fit_model(samples, training, validation=validation)
+    network = with_uncertainty(network, samples, correct_roll_gust=config.roll_gust_correction)
+    return Fit(network, _ols(samples, config), report, len(samples))
 
 
 def run_study(folder: Path, config: StudyConfig = StudyConfig(), *,
               progress: Optional[Progress] = None) -> dict[str, Any]:
     """The whole study; flights are kept in ``folder/<aircraft>/`` and reused when present."""
-    scores: list[Score] = []
-    calibration: list[Calibration] = []
-    repeated: list[Calibration] = []
-    timing = {}
-    for aircraft in config.aircraft:
-        rows, calibrated, again, timing[aircraft] = run_aircraft(
-            aircraft, folder / aircraft, config, progress=progress)
-        scores += rows
-        calibration += calibrated
-        repeated += again
-    return {'config': config, 'figures': scores, 'calibration': calibration,
-            'repeats': repeated, 'timing': timing}
+    runs = {a: run_aircraft(a, folder / a, config, progress=progress) for a in config.aircraft}
+    return {'config': config, 'figures': [f for r in runs.values() for f in r.figures],
+            'calibration': [c for r in runs.values() for c in r.calibration],
+            'repeats': [c for r in runs.values() for c in r.repeats],
+            'repeat_figures': [f for r in runs.values() for f in r.repeat_figures],
+            'timing': {a: r.timing for a, r in runs.items()}}
 
 
 def summary(rows: Sequence[Score]) -> list[dict[str, Any]]:
@@ -545,7 +567,9 @@ def to_json(result: dict[str, Any]) -> dict[str, Any]:
     return clean({'config': result['config'].to_dict(), 'summary': summary(result['figures']),
                   'per_seed': [vars(f) for f in result['figures']],
                   'calibration': calibrated(result['calibration']),
-                  'repeats': calibrated(result['repeats']), 'timing': result['timing']})
+                  'repeats': calibrated(result['repeats']),
+                  'repeat_figures': [vars(f) for f in result['repeat_figures']],
+                  'timing': result['timing']})
 
 
 def format_table(rows: Sequence[Score]) -> str:
@@ -672,6 +696,71 @@ def format_repeats_table(rows: Sequence[Calibration]) -> str:
     return '\n'.join(lines)
 
 
+@dataclass(frozen=True)
+class PairedAcrossFlights:
+    """One figure of one aircraft, network against OLS over the repeated training flights.
+
+    ``difference``: each flight's network − OLS figure (both fitted to that flight's samples,
+    scored on the calm flight); ``flights_losing``: flights where the network loses by more
+    than that flight's own standard error (:attr:`Score.loses`).
+    """
+
+    aircraft: str
+    figure: str
+    network: tuple[float, ...]
+    ols: tuple[float, ...]
+    flights_losing: int
+
+    @property
+    def difference(self) -> np.ndarray:
+        """Network − OLS per flight."""
+        return np.subtract(self.network, self.ols)
+
+    @property
+    def standard_error(self) -> float:
+        """Of the mean difference: the flights' spread / √n (NaN for one flight)."""
+        n = len(self.network)
+        return float(np.std(self.difference, ddof=1) / math.sqrt(n)) if n > 1 else math.nan
+
+    @property
+    def loses(self) -> bool:
+        """The mean difference exceeds its standard error (plus :data:`SAME_MODEL` × OLS)."""
+        return bool(np.mean(self.difference)
+                    > self.standard_error + SAME_MODEL * abs(float(np.mean(self.ols))))
+
+
+def paired_across_flights(rows: Sequence[Score]) -> list[PairedAcrossFlights]:
+    """Per aircraft and figure, the repeated flights' network and OLS figures (``rows``)."""
+    cells: dict[tuple[str, str], list[Score]] = {}
+    for r in rows:
+        cells.setdefault((r.aircraft, r.figure), []).append(r)
+    return [PairedAcrossFlights(a, f, tuple(r.values['network'] for r in rs),
+                                tuple(r.values['ols'] for r in rs), sum(r.loses for r in rs))
+            for (a, f), rs in cells.items()]
+
+
+def format_paired_table(rows: Sequence[Score]) -> str:
+    """Markdown: :func:`paired_across_flights` per aircraft and figure, then the losses.
+
+    A mean difference beyond its standard error over the flights is in bold.
+    """
+    lines = ['| aircraft | figure | flights | OLS median | network median | network / OLS | '
+             'mean network − OLS | its SE over flights | flights losing > own SE |',
+             '|---|---|---|---|---|---|---|---|---|']
+    paired = paired_across_flights(rows)
+    for f in paired:
+        ols, net = statistics.median(f.ols), statistics.median(f.network)
+        mean = f'{np.mean(f.difference):+.4f}'
+        lines.append(f'| {f.aircraft} | {f.figure} | {len(f.network)} | {ols:.4f} | '
+                     f'{net:.4f} | {net / ols if ols > 0 else math.nan:.2f} | '
+                     f'{f"**{mean}**" if f.loses else mean} | {f.standard_error:.4f} | '
+                     f'{f.flights_losing}/{len(f.network)} |')
+    losing = [f'{f.aircraft} {f.figure}' for f in paired if f.loses]
+    lines += ['', f'{len(paired)} figures: {len(losing)} where the network loses to OLS by more '
+              f'than the standard error over the flights ({", ".join(losing) or "none"}).']
+    return '\n'.join(lines)
+
+
 def repeats_figure(rows: Sequence[Calibration], path: 'str | Path') -> None:
     """Coverage against half-width / error of every :func:`across_flights` figure (PNG)."""
     figures = across_flights(rows)
@@ -716,6 +805,40 @@ def figure(rows: Sequence[Score], path: 'str | Path') -> None:
     axes[0].set_title('JSBSim calm flight: error relative to OLS (median over seeds; < 1 is '
                       'better)')
     axes[1].set_xticks(np.arange(len(names)), names, rotation=60, ha='right')
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format='png')
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def paired_figure(rows: Sequence[Score], path: 'str | Path') -> None:
+    """The mean network − OLS difference over the repeated flights, ±1 SE, relative to OLS (PNG).
+
+    One marker per aircraft and figure; a bar wholly right of 0 is a loss beyond its standard
+    error (:attr:`PairedAcrossFlights.loses`).
+    """
+    paired = [f for f in paired_across_flights(rows) if np.mean(f.ols) > 0]
+    names = list(dict.fromkeys(f.figure for f in paired))
+    aircraft = list(dict.fromkeys(f.aircraft for f in paired))
+    fig = Figure(figsize=(8.0, max(5.0, 0.3 * len(names) * max(len(aircraft), 1) ** 0.5)))
+    ax = fig.subplots()
+    step = 0.8 / max(len(aircraft), 1)
+    for i, a in enumerate(aircraft):
+        mine = {f.figure: f for f in paired if f.aircraft == a}
+        y = [j + (i - (len(aircraft) - 1) / 2) * step for j, n in enumerate(names) if n in mine]
+        scale = [float(np.mean(mine[n].ols)) for n in names if n in mine]
+        ax.errorbar([float(np.mean(mine[n].difference)) / s for n, s in zip(names, scale)
+                     if n in mine], y,
+                    xerr=[mine[n].standard_error / s for n, s in zip(names, scale) if n in mine],
+                    fmt='o', ms=3, capsize=2, label=a)
+    ax.axvline(0.0, color='k', lw=0.8)
+    ax.set_xscale('symlog', linthresh=0.01)
+    ax.set_yticks(np.arange(len(names)), names)
+    ax.invert_yaxis()
+    ax.set_xlabel('(network − OLS) / OLS, mean over the repeated flights ± its standard error '
+                  '(> 0: network worse)')
+    ax.set_title('JSBSim calm flight: network against OLS, each fitted to the same flight')
+    ax.legend(fontsize='small')
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format='png')

@@ -15,6 +15,7 @@ them spends its capacity on it.
 
 from dataclasses import replace
 import json
+import math
 
 import numpy as np
 import pytest
@@ -88,8 +89,9 @@ def test_perfect_labels_are_at_least_as_good_as_measured_ones(pa28, coefficient)
 
 def test_calibration_scores_every_reported_derivative_on_both_checks(pa28_folder):
     config = replace(SHORT, calibration=True)
-    scores, calibration, repeated, _ = of.run_aircraft('pa28', pa28_folder, config)
-    assert repeated == []
+    run = of.run_aircraft('pa28', pa28_folder, config)
+    scores, calibration = run.figures, run.calibration
+    assert run.repeats == [] and run.repeat_figures == []
     assert (pa28_folder / 'turbulent').exists()
     rows = {(c.group, c.check): c for c in calibration}
     assert sorted(rows) == sorted((g, c) for g in of.GROUPS for c in of.CALIBRATION_CHECKS)
@@ -109,7 +111,8 @@ def test_calibration_scores_every_reported_derivative_on_both_checks(pa28_folder
 
 def test_repeated_training_pairs_score_the_sigma_across_flights(pa28_folder):
     config = replace(SHORT, calibration=True, repeats=2)
-    _, calibration, repeated, _ = of.run_aircraft('pa28', pa28_folder, config)
+    run = of.run_aircraft('pa28', pa28_folder, config)
+    repeated = run.repeats
     # Each repeat is a new pair of flights (its own noise and turbulence seeds), fitted and
     # scored on the study's checks: 2 repeats x 2 groups x 2 checks.
     settings = offline_settings(pa28_folder / of.VEHICLE_FILE)
@@ -139,6 +142,36 @@ def test_repeated_training_pairs_score_the_sigma_across_flights(pa28_folder):
     assert table.splitlines()[-1].startswith(f'{len(rows)} figures: ')
     of.repeats_figure(repeated, pa28_folder / 'repeats.png')
     assert (pa28_folder / 'repeats.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    # OLS is fitted to each repeated pair too and scored on the calm flight: its derivative
+    # error there is its slope's, constant over the flight, against the recorded reference,
+    # computed here from the coefficients' matrix, not through the study's evaluation.
+    check = of.check_flight(pa28_folder / 'calm', settings, group)
+    linear = check.alpha < of.LINEAR_ALPHA
+    ols = {r: OlsModel.fit(of.training_samples(pa28_folder / f'repeat{r}' / 'train', settings,
+                                                group)[0]) for r in range(2)}
+    scores = {(s.seed, s.figure): s for s in run.repeat_figures if s.group == 'lateral'}
+    for c, n in group.pairs:
+        truth = check.reference[f'{c}_{n}'][linear]
+        for r in range(2):
+            slope = ols[r].theta[group.coefficients.index(c), 1 + group.inputs.index(n)]
+            # The study's figure carries the slope through the model's scalers: ~1e-12 relative.
+            assert scores[(r, f'{c}_{n}')].values['ols'] == pytest.approx(
+                np.median(np.abs(slope - truth) / np.abs(truth)), rel=1e-9)
+            assert math.isnan(scores[(r, f'{c}_{n}')].values['perfect'])   # none fitted
+    # Paired over the flights: the mean network − OLS difference and its standard error, the
+    # flights' sample standard deviation over √2.
+    paired = {(f.aircraft, f.figure): f for f in of.paired_across_flights(run.repeat_figures)}
+    for (_, figure), f in paired.items():
+        d = [scores_all.values['network'] - scores_all.values['ols']
+             for scores_all in run.repeat_figures if scores_all.figure == figure]
+        assert len(d) == 2
+        assert f.standard_error == pytest.approx(abs(d[0] - d[1]) / 2.0, rel=1e-12)
+        assert f.loses == (np.mean(d) > f.standard_error + of.SAME_MODEL * np.mean(f.ols))
+    table = of.format_paired_table(run.repeat_figures)
+    assert sum(line.startswith('| pa28 |') for line in table.splitlines()) == len(paired)
+    assert table.splitlines()[-1].startswith(f'{len(paired)} figures: ')
+    of.paired_figure(run.repeat_figures, pa28_folder / 'paired.png')
+    assert (pa28_folder / 'paired.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     with pytest.raises(ConfigError, match='repeats'):
         replace(SHORT, repeats=2)                     # needs the calibration's checks
 
