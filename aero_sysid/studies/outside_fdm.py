@@ -824,12 +824,12 @@ def paired_figure(rows: Sequence[Score], path: 'str | Path') -> None:
     ax = fig.subplots()
     step = 0.8 / max(len(aircraft), 1)
     for i, a in enumerate(aircraft):
-        mine = {f.figure: f for f in paired if f.aircraft == a}
-        y = [j + (i - (len(aircraft) - 1) / 2) * step for j, n in enumerate(names) if n in mine]
-        scale = [float(np.mean(mine[n].ols)) for n in names if n in mine]
-        ax.errorbar([float(np.mean(mine[n].difference)) / s for n, s in zip(names, scale)
-                     if n in mine], y,
-                    xerr=[mine[n].standard_error / s for n, s in zip(names, scale) if n in mine],
+        mine = [(j, f) for j, n in enumerate(names) for f in paired
+                if (f.aircraft, f.figure) == (a, n)]
+        scale = np.array([np.mean(f.ols) for _, f in mine])
+        ax.errorbar(np.array([np.mean(f.difference) for _, f in mine]) / scale,
+                    [j + (i - (len(aircraft) - 1) / 2) * step for j, _ in mine],
+                    xerr=np.array([f.standard_error for _, f in mine]) / scale,
                     fmt='o', ms=3, capsize=2, label=a)
     ax.axvline(0.0, color='k', lw=0.8)
     ax.set_xscale('symlog', linthresh=0.01)

@@ -162,8 +162,8 @@ def test_repeated_training_pairs_score_the_sigma_across_flights(pa28_folder):
     # flights' sample standard deviation over √2.
     paired = {(f.aircraft, f.figure): f for f in of.paired_across_flights(run.repeat_figures)}
     for (_, figure), f in paired.items():
-        d = [scores_all.values['network'] - scores_all.values['ols']
-             for scores_all in run.repeat_figures if scores_all.figure == figure]
+        d = [s.values['network'] - s.values['ols'] for s in run.repeat_figures
+             if s.figure == figure]
         assert len(d) == 2
         assert f.standard_error == pytest.approx(abs(d[0] - d[1]) / 2.0, rel=1e-12)
         assert f.loses == (np.mean(d) > f.standard_error + of.SAME_MODEL * np.mean(f.ols))
