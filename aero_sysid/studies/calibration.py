@@ -16,11 +16,13 @@ floor from gust-driven α̇ that no α̇-free model, and no σ of one, can see.
 """
 
 from dataclasses import dataclass, replace
+from functools import lru_cache
 import math
 from pathlib import Path
 from typing import Optional, Sequence
 
 import numpy as np
+import torch
 
 from aero_sysid.errors import ConfigError
 from aero_sysid.identification.model import AeroModel
@@ -110,6 +112,53 @@ def derivative_calibration(name: str, estimate: np.ndarray, std: np.ndarray,
     return DerivativeCalibration(name, float(np.mean(error <= Z90 * std)), float(np.median(std)),
                                  float(np.median(error)), float(np.median(estimate)),
                                  float(np.median(truth)))
+
+
+@lru_cache(maxsize=64)
+def chi2_quantile(dof: int, p: float) -> float:
+    """The ``p`` quantile of the χ² distribution with ``dof`` degrees of freedom (bisection).
+
+    Raises:
+        ConfigError: ``dof`` < 1 or ``p`` outside (0, 1).
+    """
+    if dof < 1 or not 0.0 < p < 1.0:
+        raise ConfigError(f'chi-square quantile needs dof >= 1 and 0 < p < 1, got {dof}, {p}')
+    half = torch.tensor(dof / 2.0, dtype=torch.float64)
+    lo, hi = 0.0, 10.0 * dof + 100.0          # the CDF there is 1 to double precision
+    for _ in range(100):                        # 2^-100 of the bracket
+        mid = 0.5 * (lo + hi)
+        if torch.special.gammainc(half, torch.tensor(mid / 2.0, dtype=torch.float64)) < p:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def sigma_scale(standardized: Sequence[float],
+                level: float = 0.90) -> tuple[float, tuple[float, float]]:
+    """The factor the σ needs, from the standardized errors (error / σ) of independent repeats.
+
+    Returns the root mean square of ``standardized`` and its ``level`` confidence interval: were
+    the errors normal with standard deviation c σ, Σ z² / c² would be χ² with one degree of
+    freedom per repeat. An interval holding 1 is a σ consistent with the scatter of its errors
+    (the flight tester's scatter over Cramér–Rao ratio); below 1 it is too wide, above too
+    narrow. A non-finite z (σ of 0 or NaN) makes both ends infinite.
+
+    Raises:
+        ConfigError: no repeat, or ``level`` outside (0, 1).
+    """
+    if len(standardized) == 0:
+        raise ConfigError('the sigma scale needs at least one standardized error')
+    if not 0.0 < level < 1.0:
+        raise ConfigError(f'confidence level must be in (0, 1), got {level}')
+    z = np.asarray(standardized, dtype=float)
+    if not np.isfinite(z).all():
+        return math.inf, (math.inf, math.inf)
+    n = len(z)
+    scale = float(np.sqrt(np.mean(z ** 2)))
+    tail = (1.0 - level) / 2.0
+    return scale, (scale * math.sqrt(n / chi2_quantile(n, 1.0 - tail)),
+                   scale * math.sqrt(n / chi2_quantile(n, tail)))
 
 
 def calibrate_flight(model: AeroModel,

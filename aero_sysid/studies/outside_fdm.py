@@ -39,9 +39,11 @@ the calibration scores the corrected network with its correction's σ.
 Per-sample coverage on one flight is 0 or 1 wherever the error is steady, which flight-test
 errors mostly are. With ``StudyConfig.repeats`` the training pair is flown that many more
 times (:data:`REPEAT_SEEDS`: new noise and turbulence, the same card), a network fitted to each
-(training seed = repeat) and scored on the same checks: coverage over flights
-(:func:`format_repeats_table`). OLS is fitted to each repeated pair too, and both are scored
-on the calm flight as the study's fits are: the network − OLS difference of each figure, with
+(training seed = repeat) and scored on the same checks (:func:`format_repeats_table`):
+coverage over flights, and the σ against the scatter of the flights' errors
+(:attr:`AcrossFlights.scale`: the RMS of error / σ with its χ² interval). OLS is fitted to
+each repeated pair too, and both are scored on the calm flight as the study's fits are: the
+network − OLS difference of each figure, with
 its standard error over the flights (:func:`format_paired_table`), is the comparison whose
 error includes what another flight would change, which the per-flight standard error (the
 scoring samples' bootstrap, the models fixed) does not.
@@ -73,6 +75,7 @@ from aero_sysid.studies.calibration import (
     COVERAGE_TARGET,
     DerivativeCalibration,
     SHARPNESS_TARGET,
+    sigma_scale,
     Z90,
 )
 from aero_sysid.studies.rpv_study import (
@@ -631,7 +634,7 @@ class AcrossFlights:
     ``coverage``: the mean over flights of each flight's coverage; ``reaching``: the flights
     whose coverage reaches 0.80; ``sharpness``: 1.645 × the median σ over the median error
     (medians over flights of each flight's medians); ``relative``: each flight's median |error|
-    / |truth|.
+    / |truth|; ``standardized``: each flight's median |error| / median σ (:attr:`scale`).
     """
 
     aircraft: str
@@ -641,6 +644,7 @@ class AcrossFlights:
     reaching: int
     sharpness: float
     relative: tuple[float, ...]
+    standardized: tuple[float, ...]
 
     @property
     def covered(self) -> bool:
@@ -651,6 +655,22 @@ class AcrossFlights:
     def sharp(self) -> bool:
         """Half-width / error at most the target."""
         return self.sharpness <= SHARPNESS_TARGET
+
+    @property
+    def scale(self) -> tuple[float, tuple[float, float]]:
+        """The factor the σ needs over the flights and its 90 % interval (:func:`sigma_scale`).
+
+        The errors are steady along a flight, so each flight's coverage is about 0 or 1 and
+        the band 0.80-0.98 is met on six flights only by five covering (a calibrated σ: 35 %
+        of the time); the standardized errors test the σ against the flights' scatter.
+        """
+        return sigma_scale(self.standardized)
+
+    @property
+    def verdict(self) -> str:
+        """'consistent' (the scale's interval holds 1), 'too wide' or 'too narrow'."""
+        low, high = self.scale[1]
+        return 'too wide' if high < 1.0 else 'too narrow' if low > 1.0 else 'consistent'
 
 
 def across_flights(rows: Sequence[Calibration]) -> list[AcrossFlights]:
@@ -667,24 +687,29 @@ def across_flights(rows: Sequence[Calibration]) -> list[AcrossFlights]:
         out.append(AcrossFlights(
             aircraft, name, check, statistics.mean(d.coverage for d in ds),
             sum(d.coverage >= COVERAGE_TARGET[0] for d in ds), sharpness,
-            tuple(d.median_error / abs(d.truth) if d.truth else math.nan for d in ds)))
+            tuple(d.median_error / abs(d.truth) if d.truth else math.nan for d in ds),
+            tuple(d.median_error / d.median_std if d.median_std > 0 else math.inf for d in ds)))
     return out
 
 
 def format_repeats_table(rows: Sequence[Calibration]) -> str:
     """Markdown: :func:`across_flights` per aircraft, derivative and check, then the counts.
 
-    Figures outside the targets (coverage 0.80-0.98, half-width / error ≤ 4) are in bold.
+    Figures outside the targets (coverage 0.80-0.98, half-width / error ≤ 4) are in bold, as
+    are σ scales whose 90 % interval excludes 1 (:attr:`AcrossFlights.scale`).
     """
     lines = ['| aircraft | derivative | check | flights | coverage | flights ≥ 0.80 | '
-             'half-width / error | relative error: median | largest |',
-             '|---|---|---|---|---|---|---|---|---|']
+             'half-width / error | σ scale [90 % interval] | relative error: median | largest |',
+             '|---|---|---|---|---|---|---|---|---|---|']
     figures = across_flights(rows)
     for f in figures:
         cov, hw = f'{f.coverage:.2f}', f'{f.sharpness:.2f}'
+        scale, (low, high) = f.scale
+        sc = f'{scale:.2f} [{low:.2f}, {high:.2f}]'
         lines.append(f'| {f.aircraft} | {f.name} | {f.check} | {len(f.relative)} | '
                      f'{cov if f.covered else f"**{cov}**"} | {f.reaching} | '
                      f'{hw if f.sharp else f"**{hw}**"} | '
+                     f'{sc if f.verdict == "consistent" else f"**{sc}** {f.verdict}"} | '
                      f'{statistics.median(f.relative):.3f} | {max(f.relative):.3f} |')
     meet = sum(f.covered and f.sharp for f in figures)
     saturated = sum(f.coverage > COVERAGE_TARGET[1] for f in figures)
@@ -692,8 +717,23 @@ def format_repeats_table(rows: Sequence[Calibration]) -> str:
     wide = sum(not f.sharp for f in figures)
     lines += ['', f'{len(figures)} figures: {meet} meet the target, {saturated} saturated '
               f'(> {COVERAGE_TARGET[1]}), {below} below {COVERAGE_TARGET[0]:.2f}, {wide} '
-              f'wider than {SHARPNESS_TARGET:g}.']
+              f'wider than {SHARPNESS_TARGET:g}.',
+              '', "Against the scatter over the flights (the σ scale's 90 % interval): "
+              + ', '.join(f'{sum(f.verdict == v for f in figures)} {v}'
+                          for v in ('consistent', 'too wide', 'too narrow'))
+              + ". Each flight's interval holding its median truth (a calibrated σ: 0.90): "
+              + ', '.join(f'{check} {pooled:.2f} of {n}'
+                          for check, (pooled, n) in pooled_coverage(figures).items()) + '.']
     return '\n'.join(lines)
+
+
+def pooled_coverage(figures: Sequence[AcrossFlights]) -> dict[str, tuple[float, int]]:
+    """Per check, the fraction of (figure, flight) whose median error is within 1.645σ, and N."""
+    out = {}
+    for check in dict.fromkeys(f.check for f in figures):
+        z = [v for f in figures if f.check == check for v in f.standardized]
+        out[check] = (sum(v <= Z90 for v in z) / len(z), len(z))
+    return out
 
 
 @dataclass(frozen=True)
@@ -762,22 +802,36 @@ def format_paired_table(rows: Sequence[Score]) -> str:
 
 
 def repeats_figure(rows: Sequence[Calibration], path: 'str | Path') -> None:
-    """Coverage against half-width / error of every :func:`across_flights` figure (PNG)."""
+    """Every :func:`across_flights` figure's coverage and σ scale (PNG).
+
+    Left: coverage against half-width / error; right: the σ scale with its 90 % interval
+    against the median relative error.
+    """
     figures = across_flights(rows)
-    fig = Figure(figsize=(8.0, 5.5))
-    ax = fig.subplots()
+    fig = Figure(figsize=(14.0, 5.5))
+    ax, right = fig.subplots(1, 2)
     ax.axhspan(*COVERAGE_TARGET, xmax=1.0, color='0.9', zorder=0)
     ax.axvline(SHARPNESS_TARGET, color='k', lw=0.8, ls='--')
     for aircraft in dict.fromkeys(f.aircraft for f in figures):
         mine = [f for f in figures if f.aircraft == aircraft]
         ax.scatter([min(f.sharpness, 1e3) for f in mine], [f.coverage for f in mine],
                    label=aircraft, s=18)
+        scales = np.array([[f.scale[0], *f.scale[1]] for f in mine]).clip(1e-3, 1e3)
+        right.errorbar([max(statistics.median(f.relative), 1e-4) for f in mine], scales[:, 0],
+                       yerr=[scales[:, 0] - scales[:, 1], scales[:, 2] - scales[:, 0]],
+                       fmt='o', ms=4, lw=0.8, label=aircraft)
     ax.set_xscale('log')
     ax.set_xlabel('half-width of the 90 % interval / median error (target ≤ 4)')
     ax.set_ylabel('coverage, mean over flights (target band shaded)')
     ax.set_title(f'σ across {max(len(f.relative) for f in figures) if figures else 0} '
                  'training flights per aircraft: every derivative and check')
     ax.legend(fontsize='small')
+    right.axhline(1.0, color='k', lw=0.8, ls='--')
+    right.set_xscale('log')
+    right.set_yscale('log')
+    right.set_xlabel('relative error, median over flights')
+    right.set_ylabel('σ scale: RMS of error / σ over flights, 90 % interval')
+    right.set_title('the σ against the scatter of the errors')
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format='png')

@@ -21,9 +21,11 @@ from aero_sysid.parameters import load_vehicle
 from aero_sysid.sampling.samples import SampleSet
 from aero_sysid.studies.calibration import (
     calibrate_flight,
+    chi2_quantile,
     derivative_calibration,
     format_table,
     run_variant,
+    sigma_scale,
     Z90,
 )
 from aero_sysid.studies.rpv_study import Flight, LINEAR_ALPHA
@@ -54,6 +56,37 @@ def test_known_constant_sigma_gives_the_analytic_sharpness():
     median = 0.6744897501960817
     assert d.sharpness == pytest.approx(Z90 / median, rel=4.0 * 0.0082), d
     assert d.median_error == pytest.approx(0.1 * median, rel=4.0 * 0.0082), d
+
+
+def test_chi2_quantiles_match_the_published_table():
+    # Abramowitz & Stegun table 26.8 (and every statistics text), to the digits printed there;
+    # the bisection itself is good to ~1e-13, the table's rounding sets the tolerance.
+    for dof, p, table in ((1, 0.95, 3.841459), (6, 0.05, 1.635383), (6, 0.95, 12.591587),
+                          (10, 0.5, 9.341818), (30, 0.99, 50.892181)):
+        assert chi2_quantile(dof, p) == pytest.approx(table, abs=1e-6), (dof, p)
+    # dof 2 is the exponential: P(χ² ≤ x) = 1 - exp(-x/2), so x = -2 ln(1 - p) exactly.
+    assert chi2_quantile(2, 0.9) == pytest.approx(-2.0 * math.log(0.1), rel=1e-12)
+    with pytest.raises(ConfigError, match='dof >= 1'):
+        chi2_quantile(0, 0.5)
+
+
+def test_sigma_scale_interval_holds_the_true_scale_on_ninety_percent_of_repeats():
+    rng = np.random.default_rng(11)
+    trials, flights = 4000, 6
+    held = 0
+    for c in rng.uniform(0.1, 10.0, trials):                 # σ off by the factor c
+        scale, (low, high) = sigma_scale(c * rng.normal(size=flights))
+        held += low <= c <= high
+        assert low < scale < high
+    # Exact for normal errors: each trial holds c with probability 0.90, so the count is
+    # Binomial(4000, 0.9), standard deviation 19; 4 of them.
+    assert abs(held - 0.9 * trials) <= 4.0 * math.sqrt(0.09 * trials), held
+    # Errors of exactly their σ on every flight: the scale is 1 and the interval holds it.
+    scale, (low, high) = sigma_scale([1.0] * flights)
+    assert scale == pytest.approx(1.0) and low < 1.0 < high
+    assert sigma_scale([1.0, math.inf])[1] == (math.inf, math.inf)   # a σ of 0: too narrow
+    with pytest.raises(ConfigError, match='at least one'):
+        sigma_scale([])
 
 
 def _flight(alpha: float) -> Flight:

@@ -139,7 +139,24 @@ def test_repeated_training_pairs_score_the_sigma_across_flights(pa28_folder):
             assert float(cells[5].strip().strip('*')) == pytest.approx(
                 np.mean([e.coverage for e in flights]), abs=0.005)   # printed to 2 digits
             assert int(cells[6]) == sum(e.coverage >= 0.8 for e in flights)
-    assert table.splitlines()[-1].startswith(f'{len(rows)} figures: ')
+            # The σ scale: the RMS over the flights of each one's median error / median σ.
+            z = [e.median_error / e.median_std for e in flights]
+            assert float(cells[8].strip().strip('*').split()[0]) == pytest.approx(
+                math.sqrt(np.mean(np.square(z))), abs=0.005)
+    assert f'{len(rows)} figures: ' in table
+    # Against the flights' scatter: the verdicts counted, and per check the share of every
+    # figure's flights whose median error is inside 1.645 median σ.
+    verdicts = [f.verdict for f in of.across_flights(repeated)]
+    pooled = []
+    for c in of.CALIBRATION_CHECKS:
+        inside = [e.median_error <= of.Z90 * e.median_std
+                  for o in repeated if o.check == c for e in o.derivatives]
+        pooled.append(f'{c} {np.mean(inside):.2f} of {len(inside)}')
+    assert table.splitlines()[-1] == (
+        "Against the scatter over the flights (the σ scale's 90 % interval): "
+        f'{verdicts.count("consistent")} consistent, {verdicts.count("too wide")} too wide, '
+        f'{verdicts.count("too narrow")} too narrow. Each flight\'s interval holding its '
+        f'median truth (a calibrated σ: 0.90): {", ".join(pooled)}.')
     of.repeats_figure(repeated, pa28_folder / 'repeats.png')
     assert (pa28_folder / 'repeats.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     # OLS is fitted to each repeated pair too and scored on the calm flight: its derivative
