@@ -168,6 +168,11 @@ def run(args: argparse.Namespace) -> int:
         fallback += (f' ({", ".join(report.rough_outputs)}: the network\'s slopes are not '
                      'resolved by this flight: they vary on the scale of the input noise or '
                      'flatten where the flight sat at trim)')
+    if report.structured_outputs:
+        fallback += (f'; network kept for {", ".join(report.structured_outputs)} although its '
+                     'slopes vary on the scale of the input noise: it predicts the held-out '
+                     f'data far better than least squares (below {config.structure_ratio:g} of '
+                     'its error), structure least squares lacks, such as a kink')
     print(f'aero-sysid fit: {report.epochs} epochs in {report.wall_time_s:.1f} s, validation '
           f'RMSE {rmse}{fallback}; wrote {args.model}')
     print('aero-sysid fit: derivatives at the median condition, ±2σ:')

@@ -20,7 +20,11 @@ Both train an :class:`~aero_sysid.identification.network.EnsembleMLP` on standar
    data. The roughness guard also hands back a coefficient whose slopes change on the scale
    of the input noise (``roughness_limit``, :func:`slope_roughness`) or flatten where the
    flight sat at trim (``dip_limit``, :func:`trim_dip`): held-out data cannot see that
-   failure, since a fit flattened by errors in variables is the better predictor.
+   failure, since a fit flattened by errors in variables is the better predictor. It does
+   not where the network validates far better than least squares (below ``structure_ratio``
+   of its RMSE): errors in variables buy a flexible fit only a little, so the network has
+   found structure least squares lacks (a kink in the aerodynamics as sharp as the noise),
+   and handing it back would bias every slope of that coefficient.
 5. The refit: the selected configuration is retrained from the same initial weights on all
    samples (validation blocks and gaps included), each member for its selected number of
    epochs, so the final model — like the OLS it is compared with — uses every sample. A refit
@@ -94,6 +98,14 @@ ONLINE_ROUGHNESS_ROWS = 2048
 # 10 noise stds the posterior mean's slope is within 2 % of the truth across a Gaussian trim.
 DIP_LIMIT = 0.15
 NARROW_SPREAD = 10.0
+# Neither the roughness nor the trim-dip guard hands back an output whose network validates
+# below this fraction of OLS's RMSE (see structure_ratio). Measured, the network / OLS
+# validation RMSE of every output those guards handed back on the calm-air JSBSim fits (all
+# seven development aircraft, seeds 0-2, the network unguarded; errors in variables, its
+# slopes wrong on the check flight): 0.73-1.00 (pa28 CL lowest). DHC6's Cl, whose roll table
+# is V-shaped in β at its trim α (a kink the network resolves and the noise roughens):
+# 0.44-0.46 (its Cl_p̂ 5.7 % off against OLS's 71 %, seed 0). 0.6 lies between.
+STRUCTURE_RATIO = 0.6
 TAIL_ROWS = 10          # rows beyond each of Tukey's fences for a dip to be measured
 
 
@@ -117,7 +129,8 @@ class TrainingConfig:
     slope per flight, see :func:`linear_inputs`); ``roughness_limit`` / ``dip_limit``: hand
     a kept coefficient to OLS when a slope it depends on changes across ± one input-noise std
     by more than this share of its size (:func:`slope_roughness`) or is shallower where the
-    flight sat than in its tails by more than this share (:func:`trim_dip`; inf: never);
+    flight sat than in its tails by more than this share (:func:`trim_dip`; inf: never),
+    unless its validation RMSE is below ``structure_ratio`` of OLS's (0: always);
     ``refit``: after selection, retrain on all samples (validation blocks and gaps too), each
     member for its selected epochs.
     """
@@ -141,6 +154,7 @@ class TrainingConfig:
     guard_z: float = 2.0
     roughness_limit: float = ROUGHNESS_LIMIT
     dip_limit: float = DIP_LIMIT
+    structure_ratio: float = STRUCTURE_RATIO
     mlp_inputs: Optional[tuple[str, ...]] = None
     refit: bool = True
     seed: int = 0
@@ -176,6 +190,7 @@ class TrainingConfig:
             ('guard_z', self.guard_z >= 0, '>= 0'),
             ('roughness_limit', self.roughness_limit > 0, '> 0 (inf: off)'),
             ('dip_limit', self.dip_limit > 0, '> 0 (inf: off)'),
+            ('structure_ratio', 0 <= self.structure_ratio <= 1, 'in [0, 1]'),
         ]
         for name, ok, rule in checks:
             if not ok:
@@ -222,7 +237,9 @@ class TrainingReport:
     (:func:`slope_roughness`); ``slope_dip``: the same for how much shallower the slope is
     where the flight sat than in its tails (:func:`trim_dip`); ``rough_outputs``: the
     fallback outputs handed back for either (a judged slope rougher than ``roughness_limit``
-    or dipping more than ``dip_limit``), not for validating worse.
+    or dipping more than ``dip_limit``), not for validating worse; ``structured_outputs``:
+    outputs as rough or dipping that the network kept, validating below ``structure_ratio``
+    of OLS's RMSE.
     """
 
     train_loss: tuple[float, ...]
@@ -241,6 +258,7 @@ class TrainingReport:
     slope_roughness: dict[str, dict[str, float]] = field(default_factory=dict)
     slope_dip: dict[str, dict[str, float]] = field(default_factory=dict)
     rough_outputs: tuple[str, ...] = ()
+    structured_outputs: tuple[str, ...] = ()
 
 
 @contextmanager
@@ -850,6 +868,7 @@ class _Fit:
     refitted: bool
     slopes: dict[str, dict[str, dict[str, float]]]    # _slope_guard's measures
     rough: tuple[str, ...]
+    structured: tuple[str, ...]    # unresolved slopes, kept: validates below structure_ratio
 
 
 def _fit(samples: SampleSet, prob: _Problem, in_scaler: Standardiser,
@@ -875,9 +894,13 @@ def _fit(samples: SampleSet, prob: _Problem, in_scaler: Standardiser,
     initial = {k: v.detach().clone() for k, v in net.state_dict().items()}
     run = _train(net, prob, config, deadline=deadline, progress=progress, generator=generator)
     val_rmse, ols_rmse, lose = _guard(net, prob, out_scaler, samples.coefficient_names, config)
-    slopes, rough = _slope_guard(net, prob, np.sqrt(noise), samples, (in_scaler, out_scaler),
-                                 config, lose,
-                                 rows=None if deadline is None else ONLINE_ROUGHNESS_ROWS)
+    slopes, unresolved = _slope_guard(net, prob, np.sqrt(noise), samples,
+                                      (in_scaler, out_scaler), config, lose,
+                                      rows=None if deadline is None else ONLINE_ROUGHNESS_ROWS)
+    names = samples.coefficient_names
+    structured = [k for k in unresolved if names[k] in val_rmse
+                  and val_rmse[names[k]] < config.structure_ratio * ols_rmse[names[k]]]
+    rough = [k for k in unresolved if k not in structured]
     val_rmse.update({samples.coefficient_names[k]: ols_rmse[samples.coefficient_names[k]]
                      for k in rough if samples.coefficient_names[k] in ols_rmse})
     lose = sorted(set(lose) | set(rough))
@@ -896,9 +919,8 @@ def _fit(samples: SampleSet, prob: _Problem, in_scaler: Standardiser,
         _fall_back(net, lose, prob_all.slope, prob_all.intercept)
         if config.guard_ols and net.linear_path and _refit_drifted(selected, net, prob):
             net, refit = selected, False
-    names = tuple(samples.coefficient_names[j] for j in lose)
-    return _Fit(net, run, val_rmse, ols_rmse, names, val_loss, refit, slopes,
-                tuple(samples.coefficient_names[k] for k in rough))
+    return _Fit(net, run, val_rmse, ols_rmse, tuple(names[j] for j in lose), val_loss, refit,
+                slopes, tuple(names[k] for k in rough), tuple(names[k] for k in structured))
 
 
 def _refit_drifted(selected: EnsembleMLP, refitted: EnsembleMLP, prob: _Problem) -> bool:
@@ -958,7 +980,8 @@ def _report(fit: _Fit, prob: _Problem, n_samples: int, start: float) -> Training
                           len(run.train_loss), run.stopped_early, time.perf_counter() - start,
                           n_samples, len(prob.train), len(prob.val), fit.val_rmse,
                           fit.ols_rmse, fit.fallback, fit.refitted,
-                          fit.slopes['roughness'], fit.slopes['dip'], fit.rough)
+                          fit.slopes['roughness'], fit.slopes['dip'], fit.rough,
+                          fit.structured)
 
 
 def _metadata(config: TrainingConfig, report: TrainingReport) -> dict[str, Any]:
@@ -971,7 +994,8 @@ def _metadata(config: TrainingConfig, report: TrainingReport) -> dict[str, Any]:
             'fallback_outputs': list(report.fallback_outputs),
             'slope_roughness': report.slope_roughness,
             'slope_dip': report.slope_dip,
-            'rough_outputs': list(report.rough_outputs)}
+            'rough_outputs': list(report.rough_outputs),
+            'structured_outputs': list(report.structured_outputs)}
 
 
 def fit_model(samples: SampleSet, config: TrainingConfig, *,

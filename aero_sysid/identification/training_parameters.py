@@ -63,6 +63,10 @@ TRAINING_SPECS = (
                   'hand a coefficient to least squares when one of its slopes is shallower by '
                   'more than this share where the flight sat (an input whose central half spans '
                   'a few noise stds) than in its tails (inf: never)', minimum=0.0),
+    ParameterSpec('training.structure_ratio', _DEFAULT_TRAINING.structure_ratio,
+                  'keep the network for a rough or dipping coefficient when its validation '
+                  "RMSE is below this fraction of least squares' (0: never)", minimum=0.0,
+                  maximum=1.0),
 )
 
 

@@ -23,6 +23,7 @@ from aero_sysid.identification.training import (
     ROUGHNESS_LIMIT,
     slope_roughness,
     SLOPE_SIZE,
+    STRUCTURE_RATIO,
     TAIL_ROWS,
     TrainingConfig,
     trim_dip,
@@ -34,6 +35,7 @@ CONFIG = TrainingConfig(hidden=(32, 32), weight_decay=1e-5, ensemble=1, max_epoc
 LIFT_SLOPE = 5.0      # /rad, the synthetic flights' truth
 TRIM = 0.05           # rad
 VANE_NOISE = 0.001    # rad
+ROLL_DAMPING = -0.5   # Cl_p̂, the kinked roll flight's truth
 
 
 def _flight(alpha: np.ndarray, lift: np.ndarray, seed: int) -> SampleSet:
@@ -73,6 +75,27 @@ def stall_flight(seed: int = 0) -> SampleSet:
     alpha = np.radians(8.0) * (1.0 + np.sin(2.0 * np.pi * t / 20.0))
     lift = 0.2 + LIFT_SLOPE * alpha - 120.0 * np.maximum(alpha - np.radians(10.0), 0.0) ** 2
     return _flight(alpha, lift, seed)
+
+
+def kinked_roll_flight(seed: int = 0) -> SampleSet:
+    """(β, p̂) → Cl = 0.4 |β| − 0.5 p̂: a roll moment V-shaped in β (JSBSim's DHC6 at its trim α).
+
+    β sits at 0 (spread half the vane noise) but for ten sideslips of ±0.05 rad; the roll rate
+    is a 3.7 s sine plus 0.3 |β| (the pilot's roll in the sideslips), so least squares, which
+    has no |β|, loads part of it onto the p̂ slope.
+    """
+    rng = np.random.default_rng(seed + 200)
+    n = 3000
+    t = np.arange(n) * 0.02
+    beta = 0.5 * VANE_NOISE * rng.standard_normal(n)
+    for c in range(10):
+        start = 150 + 280 * c
+        beta[start:start + 100] += 0.05 * np.sin(np.linspace(0.0, np.pi, 100)) * (-1) ** c
+    p_hat = 0.02 * np.sin(2.0 * np.pi * t / 3.7) + 0.3 * np.abs(beta)
+    inputs = np.column_stack([beta + VANE_NOISE * rng.standard_normal(n),
+                              p_hat + 1e-4 * rng.standard_normal(n)])
+    labels = (0.4 * np.abs(beta) + ROLL_DAMPING * p_hat + 0.0005 * rng.standard_normal(n))
+    return SampleSet(t, inputs, labels[:, None], ('beta', 'p_hat'), ('Cl',))
 
 
 def test_slope_roughness_is_the_analytic_change_of_one_tanh_units_slope():
@@ -215,3 +238,29 @@ def test_the_on_line_trainer_measures_the_noise_on_its_stream_and_guards_the_sam
     # 3000 rows: the roughness is measured on 2048 of them, evenly spaced (the time budget).
     assert trainer.update(time_budget_s=60.0) is not None
     assert trainer.last_report.rough_outputs == ('CL',)
+
+
+def test_a_kink_the_network_resolves_keeps_the_network_despite_its_roughness():
+    samples = kinked_roll_flight()
+    config = replace(CONFIG, mlp_inputs=('beta',))          # p̂ linear, one slope
+    ols = OlsModel.fit(samples)
+    model, report = fit_model(samples, config)
+    # The β slope flips sign across the kink, within a vane-noise σ of where the flight sat:
+    # as rough as errors in variables make a slope. But least squares, with no |β|, cannot
+    # predict the sideslips' roll moment: the network validates at under a tenth of its error
+    # (errors in variables gain a flexible fit 2-27 %, docs/results.md), so it is kept.
+    assert report.slope_roughness['Cl']['beta'] > ROUGHNESS_LIMIT
+    assert report.validation_rmse['Cl'] < STRUCTURE_RATIO * report.ols_validation_rmse['Cl']
+    assert report.fallback_outputs == report.rough_outputs == ()
+    assert report.structured_outputs == ('Cl',)
+    # Its roll damping is the truth's (the linear path's one slope; 1 % for the label and
+    # gyro noise, measured 0.2 % over seeds 0-2), where least squares' is a third short.
+    slope = model.evaluate(samples.inputs)[1][:, 0, 1]
+    np.testing.assert_allclose(slope, ROLL_DAMPING, rtol=0.01)
+    assert abs(ols.theta[0, 2] - ROLL_DAMPING) > 0.3 * abs(ROLL_DAMPING)
+    # structure_ratio 0 is the roughness guard without the exception: Cl goes to OLS.
+    model, report = fit_model(samples, replace(config, structure_ratio=0.0))
+    assert report.fallback_outputs == report.rough_outputs == ('Cl',)
+    assert report.structured_outputs == ()
+    np.testing.assert_allclose(model.evaluate(samples.inputs)[1][:, 0, 1], ols.theta[0, 2],
+                               rtol=1e-9)
