@@ -901,8 +901,7 @@ def _fit(samples: SampleSet, prob: _Problem, in_scaler: Standardiser,
     structured = [k for k in unresolved if names[k] in val_rmse
                   and val_rmse[names[k]] < config.structure_ratio * ols_rmse[names[k]]]
     rough = [k for k in unresolved if k not in structured]
-    val_rmse.update({samples.coefficient_names[k]: ols_rmse[samples.coefficient_names[k]]
-                     for k in rough if samples.coefficient_names[k] in ols_rmse})
+    val_rmse.update({names[k]: ols_rmse[names[k]] for k in rough if names[k] in ols_rmse})
     lose = sorted(set(lose) | set(rough))
     _fall_back(net, lose, prob.slope_all, prob.intercept_all)
     val_loss = _ensemble_val_loss(net, prob) if len(prob.val) else math.nan
