@@ -50,6 +50,7 @@ scoring samples' bootstrap, the models fixed) does not.
 """
 
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 import io
 import math
 from pathlib import Path
@@ -656,7 +657,7 @@ class AcrossFlights:
         """Half-width / error at most the target."""
         return self.sharpness <= SHARPNESS_TARGET
 
-    @property
+    @cached_property
     def scale(self) -> tuple[float, tuple[float, float]]:
         """The factor the σ needs over the flights and its 90 % interval (:func:`sigma_scale`).
 
