@@ -9,7 +9,8 @@ one clock. (A pilot held over each sample interval steps the surfaces at ``rate`
 instantaneous truth at a sample then misses the actuator's lag within the interval that the
 gyro's motion averages: at 50 Hz the c310's measured Cm read 7 % low against the truth even
 at frequencies below 1 Hz.) Optional
-MIL-F-8785C (Dryden) turbulence is JSBSim's own. :func:`write_flight_bag` writes the result:
+MIL-F-8785C (Dryden) turbulence is JSBSim's own, with its frame turned with the airframe
+(:func:`_face_turbulence`). :func:`write_flight_bag` writes the result:
 ``imu``, ``odom``, ``air_velocity``, ``controls``, ``thrust`` in the interface frames (base_link
 FLU, world ENU) and the answer key ``truth/coefficients``, ``truth/inputs`` and, when computed,
 ``truth/derivatives`` (see :mod:`aero_sysid.sim.jsbsim_model` for how they are exact).
@@ -52,6 +53,9 @@ from aero_sysid.sim.sensors import noise_levels, NoiseLevels
 # JSBSim MIL-F-8785C turbulence: level → (wind at 20 ft AGL in kt, exceedance-probability index).
 TURBULENCE = {'none': (0.0, 0), 'light': (15.0, 3), 'moderate': (30.0, 4), 'severe': (45.0, 6)}
 KT = 1852.0 / 3600.0   # m/s per knot
+# JSBSim keeps a wind azimuth only while some mean wind blows (setting it in still air resets it
+# to 0), so turbulent flights carry this trace of one (ft/s; 3e-10 m/s: nothing any load feels).
+TRACE_WIND_FPS = 1e-9
 _WGS84_A, _WGS84_E2 = 6378137.0, 6.69437999014e-3
 
 
@@ -146,6 +150,26 @@ def _turbulence(fdm: Any, level: str, seed: int) -> None:
     fdm['atmosphere/turb-type'] = 3   # ttMilspec: MIL-F-8785C Dryden
     fdm['atmosphere/turbulence/milspec/windspeed_at_20ft_AGL-fps'] = wind_kt * KT / jm.FT
     fdm['atmosphere/turbulence/milspec/severity'] = severity
+    for axis, speed in zip(jm.WIND_NED, (TRACE_WIND_FPS, 0.0, 0.0)):   # not the trim's residue
+        fdm[axis] = speed
+    _face_turbulence(fdm)
+
+
+def _face_turbulence(fdm: Any) -> None:
+    """Turn JSBSim's turbulence frame so its x axis runs along the relative wind, nose to tail.
+
+    JSBSim generates its Dryden gusts in a frame turned by −``atmosphere/psiw-rad`` about the
+    vertical and puts the rotational ones into body axes by the attitude, so the body pitch gust
+    is cos(ψ + ψ_w) times its MIL-STD-1797A form plus a share of its roll gust. Left at the
+    azimuth of the trim's round-off wind (0 or π by the sign of a 1e-13 ft/s residue), the pitch
+    gust's sign was a coin toss per aircraft and the gusts leaked into each other as the heading
+    wandered (DHC6, 0 to 70° over a flight: least squares' Cm_q̂ 49 % off). ψ_w = π − ψ, set at
+    every step, gives the frozen field's q_g = −ẇ_g / V on every heading, the form
+    :mod:`~aero_sysid.sampling.gusts` reconstructs. JSBSim's yaw gust, formed with the same sign
+    from v_g, then comes out as −v̇_g / V, the opposite of the frozen field's ∂v_g/∂x: no frame
+    gives both (the fit learns each gust input's coefficient, so only their sign differs).
+    """
+    fdm['atmosphere/psiw-rad'] = math.pi - fdm['attitude/psi-rad']
 
 
 def _local_position(lat: float, lon: float, alt: float, lat0: float, lon0: float) -> np.ndarray:
@@ -236,7 +260,7 @@ def fly(aircraft: str, manoeuvres: Optional[Sequence[Manoeuvre]] = None, *,
         duration: Optional[float] = None, rate: float = 50.0, dt: float = 1.0 / 200.0,
         airspeed: Optional[float] = None, altitude: Optional[float] = None,
         noise: Union[str, float, NoiseLevels] = 'none', turbulence: str = 'none',
-        seed: int = 0, derivatives: bool = True,
+        seed: int = 0, derivatives: bool = True, heading: float = 0.0,
         pilot: PilotGains = PilotGains()) -> JSBSimFlight:
     """Trim development aircraft ``aircraft``, fly ``manoeuvres`` (default :func:`default_card`).
 
@@ -245,7 +269,8 @@ def fly(aircraft: str, manoeuvres: Optional[Sequence[Manoeuvre]] = None, *,
     MSL default to the aircraft's :data:`~jm.DEVELOPMENT_AIRCRAFT` condition. ``noise`` as
     :func:`~aero_sysid.sim.sensors.noise_levels`; ``turbulence`` one of :data:`TURBULENCE`;
     ``seed`` fixes the multisine phases, the turbulence and the sensor errors. ``derivatives``:
-    compute ``truth/derivatives`` (about 4 ms per sample). Raises ConfigError for an unknown
+    compute ``truth/derivatives`` (about 4 ms per sample). ``heading``: the trim's true heading
+    (deg). Raises ConfigError for an unknown
     aircraft or level, a rate that does not divide the step, a failed trim, or a flight that
     leaves the envelope (|α| > 25°, |β| > 20°, bank > 60°).
     """
@@ -269,7 +294,7 @@ def fly(aircraft: str, manoeuvres: Optional[Sequence[Manoeuvre]] = None, *,
     started = time.perf_counter()
     fdm = jm.load_aircraft(aircraft, dt)
     point = jm.trim(fdm, airspeed if airspeed is not None else condition.airspeed,
-                    altitude if altitude is not None else condition.altitude)
+                    altitude if altitude is not None else condition.altitude, heading=heading)
     vehicle = jm.vehicle_constants(fdm)
     evaluator = jm.AeroEvaluator(aircraft, vehicle)
     gains = evaluator.command_gains(point.commands)
@@ -290,6 +315,8 @@ def fly(aircraft: str, manoeuvres: Optional[Sequence[Manoeuvre]] = None, *,
         for k in range(per_sample):   # the pilot acts every step: see the module docstring
             _apply(fdm, point, gains,
                    _pilot(fdm, point, pilot) + excitation[i * per_sample + k])
+            if turbulence != 'none':
+                _face_turbulence(fdm)
             fdm.run()
     truth = {key: np.stack([r[key] for r in rows]) for key in rows[0]}
     flown = tuple((m.name, float(s), m.duration)

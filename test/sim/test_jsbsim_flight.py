@@ -6,6 +6,7 @@ coefficients (the package's sampler) against JSBSim's aerodynamic loads, the tru
 against a least-squares fit of the flight's truth coefficients.
 """
 
+from dataclasses import replace
 import math
 
 import numpy as np
@@ -14,6 +15,7 @@ import yaml
 
 jsbsim = pytest.importorskip('jsbsim', reason='jsbsim (requirements.txt) is not installed')
 
+from aero_sysid.commands.samples import offline_settings  # noqa: E402
 from aero_sysid.errors import ConfigError  # noqa: E402
 from aero_sysid.sampling.sampler import sample_bag, SamplerConfig  # noqa: E402
 from aero_sysid.sampling.samples import ALL_COEFFICIENTS  # noqa: E402
@@ -246,3 +248,27 @@ def test_every_development_aircraft_flies_the_card(aircraft, tmp_path):
     bag = jf.write_flight_bag(flight, tmp_path / aircraft)
     samples = sample_bag(bag, flight.vehicle, CENTRED)
     assert len(samples) > 0.9 * flight.time.size
+
+
+@pytest.mark.parametrize('heading', [90.0, 225.0])
+def test_jsbsims_pitch_gust_is_the_frozen_fields_on_any_heading(heading, tmp_path):
+    # JSBSim turns its rotational gusts into body axes from its turbulence frame; the flights
+    # turn that frame with the heading (jsbsim_flight._face_turbulence), so the pitch gust the
+    # gyro sees and the aerodynamics do not (gyro rate minus JSBSim's air-relative rate) is
+    # the one the sampler reconstructs from the measured wind, q_g = -dw_g/dt / V lagged,
+    # with its sign. With the frame left at the trim's wind azimuth the body pitch gust is
+    # JSBSim's roll gust at 90 deg and a mix of the two at 225 deg: measured -0.11 and 0.44.
+    # Measured with the frame turned: 0.96 on both, without sensor noise; 0.9 leaves room
+    # for the roll gust's share a wandering heading brings (the card is a hold here).
+    flight = jf.fly(AIRCRAFT, [hold(20.0)], turbulence='moderate', heading=heading,
+                    derivatives=False)
+    bag = jf.write_flight_bag(flight, tmp_path / 'gusty')
+    vehicle_file = jm.write_vehicle_yaml(flight.vehicle, tmp_path / 'vehicle.yaml', AIRCRAFT)
+    settings = offline_settings(vehicle_file)
+    sampler = replace(settings.sampler, inputs=('q_hat', 'q_gust_hat'), coefficients=('Cm',))
+    samples = sample_bag(bag, settings.vehicle, sampler, geometry=settings.geometry)
+    truth = read_truth(bag, ('truth/inputs',))['truth/inputs']
+    air_rate = truth.get('q_hat')[truth.index_at(samples.stamps)]
+    missed = samples.inputs[:, 0] - air_rate
+    r = np.corrcoef(samples.inputs[:, 1], missed)[0, 1]
+    assert r > 0.9, r

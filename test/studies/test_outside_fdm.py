@@ -260,9 +260,10 @@ def test_full_study_network_never_loses_to_ols(tmp_path):
                 <= entry['ols']['median'] + entry['standard_error'] + 1e-9), entry
 
 
-@pytest.mark.parametrize('group, rate, gust', [('longitudinal', 'q_hat', 'q_gust_hat'),
-                                               ('lateral', 'r_hat', 'r_gust_hat')])
-def test_gust_inputs_carry_the_air_rotation_the_gyro_misses(pa28_folder, group, rate, gust):
+@pytest.mark.parametrize('group, rate, gust, sign', [('longitudinal', 'q_hat', 'q_gust_hat', 1),
+                                                     ('lateral', 'r_hat', 'r_gust_hat', -1)])
+def test_gust_inputs_carry_the_air_rotation_the_gyro_misses(pa28_folder, group, rate, gust,
+                                                            sign):
     paths = of.fly_flights('pa28', pa28_folder, SHORT)
     settings = offline_settings(pa28_folder / of.VEHICLE_FILE)
     samples, perfect = of.training_samples(paths['train'], settings, SHORT.group(group))
@@ -272,15 +273,16 @@ def test_gust_inputs_carry_the_air_rotation_the_gyro_misses(pa28_folder, group, 
     missed = samples.inputs[:, names.index(rate)] - perfect.inputs[:, names.index(rate)]
     estimate = samples.inputs[:, names.index(gust)]
     assert np.all(perfect.inputs[:, names.index(gust)] == 0.0)
-    # JSBSim turns its rotational gusts into body axes from the wind's azimuth, not the
-    # flight path's, so their sign depends on the heading (docs/results.md): |r| is judged.
-    # Measured on this flight: -0.96 (pitch), +0.94 (yaw; -0.94 and +0.89 with the lags fed
-    # by the differentiated wind and started at its first rate), where the gyro's rate
-    # correlates with the air-relative one at 0.28 and 0.70 only. 0.8 leaves room for the
-    # sensor noise on the two velocities whose change the lags take; without the input the
-    # figure does not exist (0).
+    # The flights turn JSBSim's turbulence frame with the heading, so its pitch gust is the
+    # frozen field's, the sampler's form (+), and its yaw gust, formed with the same sign as
+    # its pitch gust, the opposite (-; jsbsim_flight._face_turbulence). Before that the signs
+    # followed the trim's round-off wind (this flight: -0.96 and +0.94). Measured on this
+    # flight: +0.96 and -0.94, where the gyro's rate correlates with the air-relative one at
+    # 0.92 and 0.55 (0.28 and 0.70 before). 0.8 leaves room for the sensor noise on the two
+    # velocities whose change the lags take; without the input the figure does not exist (0),
+    # and with the frame left to the round-off its sign is the coin's.
     r = np.corrcoef(estimate, missed)[0, 1]
-    assert abs(r) > 0.8, r
+    assert sign * r > 0.8, r
     # In calm air they would be sensor noise only: the study leaves them out there.
     assert gust not in replace(SHORT, training_turbulence='none').group(group).inputs
 
