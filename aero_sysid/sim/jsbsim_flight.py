@@ -152,7 +152,6 @@ def _turbulence(fdm: Any, level: str, seed: int) -> None:
     fdm['atmosphere/turbulence/milspec/severity'] = severity
     for axis, speed in zip(jm.WIND_NED, (TRACE_WIND_FPS, 0.0, 0.0)):   # not the trim's residue
         fdm[axis] = speed
-    _face_turbulence(fdm)
 
 
 def _face_turbulence(fdm: Any) -> None:
@@ -299,6 +298,7 @@ def fly(aircraft: str, manoeuvres: Optional[Sequence[Manoeuvre]] = None, *,
     evaluator = jm.AeroEvaluator(aircraft, vehicle)
     gains = evaluator.command_gains(point.commands)
     _turbulence(fdm, turbulence, seed)
+    turbulent = turbulence != 'none'     # its frame is turned before every step
     origin = (fdm['position/lat-geod-rad'], fdm['position/long-gc-rad'])
     excitation = schedule.increments(np.arange(n * per_sample) * dt)
 
@@ -315,7 +315,7 @@ def fly(aircraft: str, manoeuvres: Optional[Sequence[Manoeuvre]] = None, *,
         for k in range(per_sample):   # the pilot acts every step: see the module docstring
             _apply(fdm, point, gains,
                    _pilot(fdm, point, pilot) + excitation[i * per_sample + k])
-            if turbulence != 'none':
+            if turbulent:
                 _face_turbulence(fdm)
             fdm.run()
     truth = {key: np.stack([r[key] for r in rows]) for key in rows[0]}
