@@ -46,7 +46,9 @@ each repeated pair too, and both are scored on the calm flight as the study's fi
 network − OLS difference of each figure, with
 its standard error over the flights (:func:`format_paired_table`), is the comparison whose
 error includes what another flight would change, which the per-flight standard error (the
-scoring samples' bootstrap, the models fixed) does not.
+scoring samples' bootstrap, the models fixed) does not. The table ends with how many of its
+losses chance alone would give and which losses and wins survive Holm's correction
+(:func:`significance_summary`, :mod:`~aero_sysid.studies.significance`).
 """
 
 from dataclasses import dataclass, field, replace
@@ -95,6 +97,7 @@ from aero_sysid.studies.seed_spread import (
     nrms_difference_standard_error,
     SAME_MODEL,
 )
+from aero_sysid.studies.significance import holm_adjusted, student_t_sf
 from aero_sysid.studies.truth import read_truth
 
 Progress = Callable[[str], None]
@@ -769,6 +772,37 @@ class PairedAcrossFlights:
         return bool(np.mean(self.difference)
                     > self.standard_error + SAME_MODEL * abs(float(np.mean(self.ols))))
 
+    @property
+    def differs(self) -> bool:
+        """The network is not OLS on some flight (a difference beyond :data:`SAME_MODEL`)."""
+        return bool(np.any(np.abs(self.difference) > SAME_MODEL * np.abs(self.ols)))
+
+    @property
+    def chance_of_losing(self) -> float:
+        """P(:attr:`loses`) were the network exactly as good as OLS, P(t_{n−1} > 1).
+
+        0 where it is OLS on every flight; NaN for one flight.
+        """
+        n = len(self.network)
+        if n < 2:
+            return math.nan
+        return student_t_sf(1.0, n - 1) if self.differs else 0.0
+
+    @property
+    def p_value(self) -> float:
+        """One-sided paired t-test of "the network is worse": P(t_{n−1} > mean / SE).
+
+        NaN where it is OLS on every flight or for one flight. The differences are not
+        Gaussian where the guard keeps the network on some flights only: read it as approximate.
+        """
+        n = len(self.network)
+        if not self.differs or n < 2:
+            return math.nan
+        mean, se = float(np.mean(self.difference)), self.standard_error
+        if se == 0.0:
+            return 0.0 if mean > 0 else 1.0
+        return student_t_sf(mean / se, n - 1)
+
 
 def paired_across_flights(rows: Sequence[Score]) -> list[PairedAcrossFlights]:
     """Per aircraft and figure, the repeated flights' network and OLS figures (``rows``)."""
@@ -783,11 +817,12 @@ def paired_across_flights(rows: Sequence[Score]) -> list[PairedAcrossFlights]:
 def format_paired_table(rows: Sequence[Score]) -> str:
     """Markdown: :func:`paired_across_flights` per aircraft and figure, then the losses.
 
-    A mean difference beyond its standard error over the flights is in bold.
+    A mean difference beyond its standard error over the flights is in bold; the one-sided p
+    is :attr:`PairedAcrossFlights.p_value`, and :func:`significance_summary` closes the table.
     """
     lines = ['| aircraft | figure | flights | OLS median | network median | network / OLS | '
-             'mean network − OLS | its SE over flights | flights losing > own SE |',
-             '|---|---|---|---|---|---|---|---|---|']
+             'mean network − OLS | its SE over flights | one-sided p | flights losing > own SE |',
+             '|---|---|---|---|---|---|---|---|---|---|']
     paired = paired_across_flights(rows)
     for f in paired:
         ols, net = statistics.median(f.ols), statistics.median(f.network)
@@ -795,11 +830,44 @@ def format_paired_table(rows: Sequence[Score]) -> str:
         lines.append(f'| {f.aircraft} | {f.figure} | {len(f.network)} | {ols:.4f} | '
                      f'{net:.4f} | {net / ols if ols > 0 else math.nan:.2f} | '
                      f'{f"**{mean}**" if f.loses else mean} | {f.standard_error:.4f} | '
+                     f'{"–" if math.isnan(f.p_value) else f"{f.p_value:.3f}"} | '
                      f'{f.flights_losing}/{len(f.network)} |')
     losing = [f'{f.aircraft} {f.figure}' for f in paired if f.loses]
     lines += ['', f'{len(paired)} figures: {len(losing)} where the network loses to OLS by more '
-              f'than the standard error over the flights ({", ".join(losing) or "none"}).']
+              f'than the standard error over the flights ({", ".join(losing) or "none"}).',
+              '', significance_summary(paired)]
     return '\n'.join(lines)
+
+
+def significance_summary(paired: Sequence[PairedAcrossFlights], alpha: float = 0.05) -> str:
+    """How many of ``paired``'s losses chance alone would give, and which differences are real.
+
+    An estimator exactly as good as OLS would lose beyond one standard error on about
+    Σ :attr:`~PairedAcrossFlights.chance_of_losing` of the figures where it is not OLS. A
+    loss (a win) is significant at ``alpha`` when its one-sided p-value
+    (:attr:`~PairedAcrossFlights.p_value`, or 1 − it), Holm-adjusted over every such figure,
+    is below it.
+    """
+    tested = [f for f in paired if f.differs]
+    expected = sum(f.chance_of_losing for f in tested)
+    parts = []
+    for word, p_values in (('worse', [f.p_value for f in tested]),
+                           ('better', [1.0 - f.p_value for f in tested])):
+        adjusted = holm_adjusted(p_values)
+        named = [f'{f.aircraft} {f.figure} (Holm p {q:.3f})'
+                 for f, q in zip(tested, adjusted) if q < alpha]
+        least = min(zip(adjusted, tested), key=lambda x: x[0], default=None)
+        smallest = ('' if least is None or least[0] < alpha else
+                    f'; smallest Holm p {least[0]:.3f}, {least[1].aircraft} {least[1].figure}')
+        raw = sum(p < alpha for p in p_values)
+        parts.append(f'{word} on {len(named)} ({", ".join(named) or "none"}{smallest}; '
+                     f'{raw} before the correction)')
+    return (f'The network is not OLS on some flight in {len(tested)} figures. Were it exactly '
+            f'as good as OLS it would lose beyond one standard error on about {expected:.1f} '
+            f'of them by chance, and at p < {alpha:g} on about {alpha * len(tested):.1f}. '
+            f'Significant at {alpha:g} after Holm’s correction over those {len(tested)} '
+            f'(one-sided paired t-tests over the flights): the network {parts[0]}; '
+            f'{parts[1]}.')
 
 
 def repeats_figure(rows: Sequence[Calibration], path: 'str | Path') -> None:

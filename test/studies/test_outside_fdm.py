@@ -184,9 +184,21 @@ def test_repeated_training_pairs_score_the_sigma_across_flights(pa28_folder):
         assert len(d) == 2
         assert f.standard_error == pytest.approx(abs(d[0] - d[1]) / 2.0, rel=1e-12)
         assert f.loses == (np.mean(d) > f.standard_error + of.SAME_MODEL * np.mean(f.ols))
-    table = of.format_paired_table(run.repeat_figures)
-    assert sum(line.startswith('| pa28 |') for line in table.splitlines()) == len(paired)
-    assert table.splitlines()[-1].startswith(f'{len(paired)} figures: ')
+        # Two flights: the paired t has one degree of freedom, a Cauchy variable, whose tail
+        # is 1/2 − atan(t)/π in closed form.
+        if f.differs:
+            t = np.mean(d) / f.standard_error
+            assert f.p_value == pytest.approx(0.5 - math.atan(t) / math.pi, abs=1e-12)
+            assert f.chance_of_losing == pytest.approx(0.25, abs=1e-12)
+        else:
+            assert math.isnan(f.p_value) and f.chance_of_losing == 0.0
+    table = of.format_paired_table(run.repeat_figures).splitlines()
+    assert sum(line.startswith('| pa28 |') for line in table) == len(paired)
+    assert table[-3].startswith(f'{len(paired)} figures: ')
+    tested = sum(f.differs for f in paired.values())
+    assert table[-1].startswith(f'The network is not OLS on some flight in {tested} figures. '
+                                f'Were it exactly as good as OLS it would lose beyond one '
+                                f'standard error on about {0.25 * tested:.1f} of them')
     of.paired_figure(run.repeat_figures, pa28_folder / 'paired.png')
     assert (pa28_folder / 'paired.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     with pytest.raises(ConfigError, match='repeats'):
