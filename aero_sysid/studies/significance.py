@@ -10,15 +10,20 @@ paired t statistic; :func:`holm_adjusted` controls the chance of any false loss 
 import math
 from typing import Sequence
 
+from aero_sysid.errors import ConfigError
+
 
 def student_t_sf(t: float, dof: int) -> float:
     """P(T > t) for Student's t with ``dof`` (integer ≥ 1) degrees of freedom.
 
     Exact finite series in θ = atan(t / √dof) (Abramowitz & Stegun 26.7.3 and 26.7.4, the
     central probability A = P(|T| < |t|)), so no special-function library is needed.
+
+    Raises:
+        ConfigError: ``dof`` not a positive integer (as ``calibration.chi2_quantile`` does).
     """
     if dof < 1 or int(dof) != dof:
-        raise ValueError(f'dof must be a positive integer, got {dof!r}')
+        raise ConfigError(f'dof must be a positive integer, got {dof!r}')
     if math.isnan(t):
         return math.nan
     if math.isinf(t):
