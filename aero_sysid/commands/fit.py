@@ -10,13 +10,15 @@ The model is written atomically; an existing ``OUT`` is kept unless ``--overwrit
 bag's measured wind rotates the air beyond :data:`~.samples.GUST_HINT` of the body rate and
 the inputs lack that rate's gust input, ``fit`` says to list it (docs/interface.md).
 ``--correct-roll-gust`` moves the slopes by the roll gust's predicted bias
-(:mod:`~aero_sysid.identification.roll_gust`) where the flight allows a correction.
+(:mod:`~aero_sysid.identification.roll_gust`) where the flight allows a correction;
+``--correct-input-noise`` by the errors-in-variables correction of the inputs whose measured
+noise is white (:mod:`~aero_sysid.identification.errors_in_variables`).
 """
 
 import argparse
 from dataclasses import replace
 from pathlib import Path
-from typing import Optional
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -33,11 +35,13 @@ from aero_sysid.commands.samples import (
 from aero_sysid.errors import ConfigError
 from aero_sysid.estimation.estimator import derivative_verdicts
 from aero_sysid.identification.checkpoint import check_model_output, save_model
+from aero_sysid.identification.errors_in_variables import why_uncorrected
 from aero_sysid.identification.model import AeroModel
 from aero_sysid.identification.roll_gust import MAX_ROLL_GUST_SHARE
 from aero_sysid.identification.training import fit_model, TrainingConfig
 from aero_sysid.identification.training_parameters import training_config_from, TRAINING_SPECS
 from aero_sysid.identification.uncertainty import (
+    input_noise_correction_of,
     NoiseModel,
     slope_disagreements,
     with_uncertainty,
@@ -63,6 +67,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='move the slopes by the bias the roll gust predicted from the '
                              'measured vertical gust puts on them, where it is below the cap '
                              '(otherwise the σ carries it; docs/results.md)')
+    parser.add_argument('--correct-input-noise', action='store_true',
+                        help="move the slopes by the errors-in-variables correction of the "
+                             "inputs' measured noise, for the inputs whose noise measurement is "
+                             'white (calm air; otherwise the σ carries the bias; '
+                             'docs/results.md)')
     parser.add_argument('--axes', choices=tuple(AXES),
                         help='axis set of inputs and coefficients (default: the sampler '
                         'section, i.e. sampler.axes or sampler.inputs/coefficients)')
@@ -88,13 +97,17 @@ def _input_name(name: str) -> str:
     return name
 
 
-def _moved_slopes(before: AeroModel, after: AeroModel, samples: SampleSet) -> str:
-    """The p̂ slopes of ``before`` → ``after`` at the samples' median inputs, one phrase."""
+def _moved_slopes(before: AeroModel, after: AeroModel, samples: SampleSet,
+                  inputs: Sequence[str] = ('p_hat',)) -> str:
+    """The slopes over ``inputs`` of ``before`` → ``after`` at the samples' median inputs."""
     median = np.median(samples.select(before.input_names).inputs, axis=0)
-    p = before.input_names.index('p_hat')
-    was, now = before.evaluate_one(median)[1][:, p], after.evaluate_one(median)[1][:, p]
-    return ', '.join(f'{c}/p_hat {a:+.4g} → {b:+.4g}'
-                     for c, a, b in zip(before.output_names, was, now) if a != b)
+    was, now = before.evaluate_one(median)[1], after.evaluate_one(median)[1]
+    moved = []
+    for name in inputs:
+        j = before.input_names.index(name)
+        moved += [f'{c}/{name} {a:+.4g} → {b:+.4g}'
+                  for c, a, b in zip(before.output_names, was[:, j], now[:, j]) if a != b]
+    return ', '.join(moved)
 
 
 def _why_uncorrected(noise: Optional[NoiseModel]) -> str:
@@ -127,9 +140,10 @@ def run(args: argparse.Namespace) -> int:
     vehicle = settings.vehicle
     print(f'aero-sysid fit: sampler settings: {settings.describe()}')
     config = training_config(args)
-    if args.correct_roll_gust and not config.linear_path:
-        raise ConfigError('--correct-roll-gust moves the slopes through the linear path: it '
-                          'needs training.linear_path true')
+    for option in ('correct_roll_gust', 'correct_input_noise'):
+        if getattr(args, option) and not config.linear_path:
+            raise ConfigError(f'--{option.replace("_", "-")} moves the slopes through the '
+                              'linear path: it needs training.linear_path true')
     names = topic_names(args)
     sets = [measured_samples(bag, settings, args, names=names) for bag in args.bags]
     samples = SampleSet.concatenate(sets)
@@ -147,17 +161,31 @@ def run(args: argparse.Namespace) -> int:
     model, report = fit_model(samples, config)
     fitted = model
     try:   # the noise model behind every estimate's σ (see identification/uncertainty.py)
-        model = with_uncertainty(model, samples, correct_roll_gust=args.correct_roll_gust)
+        model = with_uncertainty(model, samples, correct_roll_gust=args.correct_roll_gust,
+                                 correct_input_noise=args.correct_input_noise)
     except ValueError as exc:
         print(f'aero-sysid fit: no uncertainty model ({exc}); estimates will carry σ = NaN')
     noise = NoiseModel.from_model(model)
     if noise is not None and noise.roll_gust_note():
         print(f'aero-sysid fit: {noise.roll_gust_note()}')
     if noise is not None and noise.roll_gust_corrected:
-        print(f'aero-sysid fit: roll-gust correction at the median condition: '
+        both = ' (with the input-noise correction)' if noise.input_noise_corrected else ''
+        print(f'aero-sysid fit: roll-gust correction at the median condition{both}: '
               f'{_moved_slopes(fitted, model, samples)}')
     elif args.correct_roll_gust:
         print(f'aero-sysid fit: no roll-gust correction: {_why_uncorrected(noise)}')
+    if noise is not None and noise.input_noise_corrected:
+        rough = [n for n in model.input_names if n not in noise.input_noise_corrected]
+        print(f'aero-sysid fit: slopes corrected for the measured noise of '
+              f'{", ".join(noise.input_noise_corrected)}'
+              + (f' (not {", ".join(rough)}: a noise measurement that grows with the lag, or '
+                 'noise above half the variance the flight gives them; the σ carries their '
+                 'bias)' if rough else '')
+              + f'; at the median condition: '
+              f'{_moved_slopes(fitted, model, samples, noise.input_noise_corrected)}')
+    elif args.correct_input_noise and noise is not None:
+        print(f'aero-sysid fit: no input-noise correction: '
+              f'{why_uncorrected(input_noise_correction_of(fitted, samples))}')
     # Recorded for replay and the estimator, which warn when their vehicle differs; save_model
     # refuses (writes nothing) a model that would not load.
     save_model(model.with_metadata(vehicle=vehicle.to_parameters()), args.model)

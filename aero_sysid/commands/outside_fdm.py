@@ -62,6 +62,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--correct-roll-gust', action='store_true',
                         help="move both models' slopes by the roll gust's predicted bias "
                              '(as fit --correct-roll-gust)')
+    parser.add_argument('--correct-input-noise', action='store_true',
+                        help="move both models' slopes by the errors-in-variables correction "
+                             "of the inputs' measured noise (as fit --correct-input-noise)")
     parser.add_argument('--repeats', type=int, default=0, metavar='N',
                         help='with --calibration, fly the training pair N more times (new noise '
                              'and turbulence), score the σ across those flights and compare '
@@ -81,7 +84,8 @@ def run(args: argparse.Namespace) -> int:
                          calibration=args.calibration,
                          training_turbulence=args.training_turbulence,
                          gust_inputs={'auto': None, 'on': True, 'off': False}[args.gust_inputs],
-                         roll_gust_correction=args.correct_roll_gust, repeats=args.repeats)
+                         roll_gust_correction=args.correct_roll_gust,
+                         input_noise_correction=args.correct_input_noise, repeats=args.repeats)
 
     def progress(line: str) -> None:
         print(f'outside-fdm: {line}', flush=True)

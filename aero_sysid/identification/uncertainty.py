@@ -19,7 +19,11 @@ Its parts, added as variances:
   (:meth:`~aero_sysid.sampling.samples.SampleSet.noise_variance`: measured before the offline
   smoothing where there was one) and |b| is added as one more standard deviation. On the
   shipped noisy flights this bias, not the label noise, is most of the derivative error
-  (Cm_q̂: predicted 0.40, measured 0.42).
+  (Cm_q̂: predicted 0.40, measured 0.42). With ``correct_input_noise`` (:func:`with_uncertainty`)
+  the model's slopes are moved by the corrected-least-squares shift instead
+  (:mod:`~aero_sysid.identification.errors_in_variables`: the inputs whose noise measurement
+  is white), and the term is half the range of shifts its noise scales allow, with the bias
+  of the inputs left uncorrected.
 - Model disagreement (derivatives only): where the network's flight-mean slope and the OLS
   slope on the same samples differ by more than :data:`Z_DISAGREE` Cramér–Rao standard errors
   and :data:`REL_DISAGREE` of the OLS slope (:func:`slope_disagreements`), their difference is
@@ -48,6 +52,11 @@ from typing import Any, Mapping, Optional
 import numpy as np
 
 from aero_sysid.identification.baselines import OlsModel
+from aero_sysid.identification.errors_in_variables import (
+    input_noise_correction,
+    InputNoiseCorrection,
+    uncorrected_bias,
+)
 from aero_sysid.identification.forward_mode import (
     ForwardModeNetwork,
     merge_members,
@@ -74,7 +83,9 @@ class NoiseModel:
     ``roll_gust_share``: f, the predicted attenuation of the p̂ slopes; ``vertical_gust_std``:
     σ_w (m/s) of the training samples' measured vertical wind; ``roll_gust_corrected``: the
     model's slopes were moved by the roll gust's shift, and ``roll_gust`` is that correction's
-    σ (:func:`with_uncertainty`).
+    σ (:func:`with_uncertainty`); ``input_noise_corrected``: the inputs whose noise the
+    errors-in-variables correction took out of the model's slopes (empty: none), and then
+    ``slope_bias`` is that correction's σ with the other inputs' bias.
     """
 
     covariance: np.ndarray
@@ -86,6 +97,7 @@ class NoiseModel:
     roll_gust_share: float = 0.0
     vertical_gust_std: float = 0.0
     roll_gust_corrected: bool = False
+    input_noise_corrected: tuple[str, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able form (stored in the model's metadata)."""
@@ -97,6 +109,8 @@ class NoiseModel:
             out.update(roll_gust=self.roll_gust.tolist(), roll_gust_share=self.roll_gust_share,
                        vertical_gust_std=self.vertical_gust_std,
                        roll_gust_corrected=self.roll_gust_corrected)
+        if self.input_noise_corrected:
+            out['input_noise_corrected'] = list(self.input_noise_corrected)
         return out
 
     @classmethod
@@ -117,13 +131,15 @@ class NoiseModel:
             share = float(d.get('roll_gust_share', 0.0))
             sigma_w = float(d.get('vertical_gust_std', 0.0))
             corrected = bool(d.get('roll_gust_corrected', False))
+            denoised = tuple(str(n) for n in d.get('input_noise_corrected', ()))
         except (KeyError, TypeError, ValueError):
             return None
         if (cov.shape != (n_out, n_in + 1, n_in + 1) or std.shape != (n_out,)
                 or bias.shape != (n_out, n_in) or gap.shape != (n_out, n_in)
-                or (gust is not None and gust.shape != (n_out, n_in))):
+                or (gust is not None and gust.shape != (n_out, n_in))
+                or not set(denoised) <= set(model.input_names)):
             return None
-        return cls(cov, std, bias, count, gap, gust, share, sigma_w, corrected)
+        return cls(cov, std, bias, count, gap, gust, share, sigma_w, corrected, denoised)
 
     def roll_gust_note(self) -> str:
         """One line on the roll gust's predicted attenuation of the p̂ slopes ('' for none)."""
@@ -171,27 +187,44 @@ def _model_samples(model: AeroModel, samples: SampleSet) -> SampleSet:
     return s.subset(np.isfinite(s.inputs).all(axis=1) & np.isfinite(s.coefficients).all(axis=1))
 
 
-def _noise_model(model: AeroModel,
-                 s: SampleSet) -> tuple[NoiseModel, Optional[RollGustBias]]:
-    """The noise model of ``model`` on its finite training samples ``s``, and the roll gust's."""
+def _noise_model(model: AeroModel, s: SampleSet, correct_input_noise: bool
+                 ) -> tuple[NoiseModel, Optional[RollGustBias], Optional[InputNoiseCorrection]]:
+    """The noise model of ``model`` on finite training samples ``s``, and its corrections.
+
+    Returns the noise model, the roll gust's bias (None without an exposure) and, with
+    ``correct_input_noise``, the errors-in-variables correction (else None).
+    """
     residuals = s.coefficients - model.predict(s.inputs)
     fit = OlsModel.fit(SampleSet(s.stamps, s.inputs, residuals, s.input_names,
                                  s.coefficient_names, s.weights))
     mean, ols, _, disagree = _slope_check(model, s)
     slopes = ols.theta[:, 1:]                                             # β (n_out, n_in)
-    spread = s.input_spread()
-    bias = -np.linalg.solve(spread, s.noise_variance()[:, None] * slopes.T).T
+    denoise = input_noise_correction(s, ols) if correct_input_noise else None
+    if denoise is not None and denoise.correctable:
+        bias = np.hypot(denoise.range_std, uncorrected_bias(s, ols, denoise.corrected))
+    else:
+        bias = uncorrected_bias(s, ols)
     gap = np.where(disagree, np.abs(mean - slopes), 0.0)
-    gust = solve(s, ols, spread)
+    gust = solve(s, ols, s.input_spread())
     noise = NoiseModel(fit.covariance, fit.residual_std, bias, len(s), gap)
-    if gust is None:
-        return noise, None
-    return replace(noise, roll_gust=np.abs(gust.shift), roll_gust_share=gust.share,
-                   vertical_gust_std=gust.vertical_gust_std), gust
+    if gust is not None:
+        noise = replace(noise, roll_gust=np.abs(gust.shift), roll_gust_share=gust.share,
+                        vertical_gust_std=gust.vertical_gust_std)
+    return noise, gust, denoise
+
+
+def input_noise_correction_of(model: AeroModel, samples: SampleSet) -> InputNoiseCorrection:
+    """The errors-in-variables correction of least squares on ``model``'s training ``samples``.
+
+    The samples are selected by the model's names, rows with a non-finite value dropped.
+    """
+    s = _model_samples(model, samples)
+    return input_noise_correction(s, OlsModel.fit(s))
 
 
 def with_uncertainty(model: AeroModel, samples: SampleSet, *,
-                     correct_roll_gust: bool = False) -> AeroModel:
+                     correct_roll_gust: bool = False,
+                     correct_input_noise: bool = False) -> AeroModel:
     """``model`` with the noise model of its training ``samples`` in its metadata.
 
     ``samples``: time-ordered, at the sampler's rate; rows with a non-finite value are dropped,
@@ -199,16 +232,23 @@ def with_uncertainty(model: AeroModel, samples: SampleSet, *,
     attenuation below the cap (:attr:`RollGustBias.correctable`), move the model's slopes by
     the roll gust's shift (:meth:`AeroModel.with_linear_shift`, about the samples' mean
     inputs) and keep half the range of shifts the flight allows as that term's σ (the module
-    docstring).
+    docstring). ``correct_input_noise``: where the correction is defined
+    (:attr:`~aero_sysid.identification.errors_in_variables.InputNoiseCorrection.correctable`),
+    move the slopes by the errors-in-variables shift, about the same mean, and keep its σ.
 
     Raises:
         ValueError: as :meth:`OlsModel.fit` (too few samples, non-finite values, collinear
             inputs), or the samples are not the model's inputs and coefficients.
     """
-    noise, gust = _noise_model(model, _model_samples(model, samples))
+    noise, gust, denoise = _noise_model(model, _model_samples(model, samples),
+                                        correct_input_noise)
     if correct_roll_gust and gust is not None and gust.correctable:
         model = model.with_linear_shift(gust.shift, gust.centre)
         noise = replace(noise, roll_gust=gust.range_std, roll_gust_corrected=True)
+    if denoise is not None and denoise.correctable:
+        model = model.with_linear_shift(denoise.shift, denoise.centre)
+        noise = replace(noise, input_noise_corrected=tuple(
+            n for n, c in zip(model.input_names, denoise.corrected) if c))
     return model.with_metadata(**{METADATA_KEY: noise.to_dict()})
 
 

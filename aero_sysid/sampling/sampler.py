@@ -832,8 +832,9 @@ def smooth_samples(samples: SampleSet, span: float, max_gap: float) -> SampleSet
     ``SMOOTHING_ORDER + 2``). Runs shorter than the window are left as they are.
 
     The inputs' noise variance is measured before smoothing (unless already set) and kept,
-    scaled by the smoother's variance gain, as ``input_noise``: after smoothing the noise is
-    no longer white at the sample rate, so it cannot be measured from the smoothed inputs.
+    scaled by the smoother's variance gain, as ``input_noise``, with its growth with the lag
+    as ``noise_growth``: after smoothing the noise is no longer white at the sample rate, so
+    neither can be measured from the smoothed inputs.
     """
     if span <= 0.0 or len(samples) < 2:
         return samples
@@ -846,4 +847,4 @@ def smooth_samples(samples: SampleSet, span: float, max_gap: float) -> SampleSet
     n_in = samples.inputs.shape[1]
     noise = samples.noise_variance() * smoothing_gain(window, SMOOTHING_ORDER) ** 2
     return replace(samples, inputs=data[:, :n_in], coefficients=data[:, n_in:],
-                   input_noise=noise)
+                   input_noise=noise, noise_growth=samples.input_noise_growth())

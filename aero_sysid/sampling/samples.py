@@ -54,7 +54,9 @@ class SampleSet:
     or None: :meth:`noise_variance` measures it from the inputs; ``roll_gust``: (N, 4) the
     per-sample roll-gust exposure (:func:`~aero_sysid.sampling.gusts.roll_gust_exposure`; its
     wind NaN where no air velocity measured it) where the sampler was asked for it (offline,
-    p̂ an input), else None.
+    p̂ an input), else None; ``noise_growth``: (n_in,) each input's
+    :func:`measured_noise_growth`, measured with ``input_noise`` before the filtering, or None:
+    :meth:`input_noise_growth` measures it from the inputs.
     """
 
     stamps: np.ndarray
@@ -66,6 +68,7 @@ class SampleSet:
     flags: Optional[np.ndarray] = None
     input_noise: Optional[np.ndarray] = None
     roll_gust: Optional[np.ndarray] = None
+    noise_growth: Optional[np.ndarray] = None
 
     def __post_init__(self) -> None:
         n = np.shape(self.stamps)[0] if np.ndim(self.stamps) == 1 else -1
@@ -83,6 +86,10 @@ class SampleSet:
             raise ValueError(f'flags shape {np.shape(self.flags)} != ({n},)')
         if self.input_noise is not None and np.shape(self.input_noise) != (len(self.input_names),):
             raise ValueError(f'input_noise shape {np.shape(self.input_noise)} != '
+                             f'({len(self.input_names)},)')
+        n_in = len(self.input_names)
+        if self.noise_growth is not None and np.shape(self.noise_growth) != (n_in,):
+            raise ValueError(f'noise_growth shape {np.shape(self.noise_growth)} != '
                              f'({len(self.input_names)},)')
         if self.roll_gust is not None and np.shape(self.roll_gust) != (n, len(EXPOSURE_COLUMNS)):
             raise ValueError(f'roll_gust shape {np.shape(self.roll_gust)} != '
@@ -114,7 +121,9 @@ class SampleSet:
                        coefficients=self.coefficients[:, out_idx],
                        input_names=ins, coefficient_names=outs,
                        input_noise=None if self.input_noise is None
-                       else self.input_noise[in_idx])
+                       else self.input_noise[in_idx],
+                       noise_growth=None if self.noise_growth is None
+                       else self.noise_growth[in_idx])
 
     def noise_variance(self) -> np.ndarray:
         """Each input's noise variance (n_in,) in its units squared.
@@ -125,6 +134,12 @@ class SampleSet:
         if self.input_noise is not None:
             return np.asarray(self.input_noise, dtype=float)
         return measured_noise_variance(self.inputs)
+
+    def input_noise_growth(self) -> np.ndarray:
+        """Each input's :func:`measured_noise_growth` (n_in,): stored, or from the inputs."""
+        if self.noise_growth is not None:
+            return np.asarray(self.noise_growth, dtype=float)
+        return measured_noise_growth(self.inputs)
 
     def input_spread(self) -> np.ndarray:
         """X̃ᵀX̃/N (n_in, n_in) of the centred inputs, in their units' products."""
@@ -165,11 +180,14 @@ class SampleSet:
         if any(s.input_noise is not None for s in sets):   # the sets' sample-weighted mean
             sizes = np.array([len(s) for s in sets], dtype=float)
             noise = (sizes @ np.stack([s.noise_variance() for s in sets])) / max(sizes.sum(), 1.0)
+        growth = None
+        if any(s.noise_growth is not None for s in sets):  # the largest: the least white set
+            growth = np.max([s.input_noise_growth() for s in sets], axis=0)
         return SampleSet(np.concatenate([s.stamps for s in sets]),
                          np.concatenate([s.inputs for s in sets]),
                          np.concatenate([s.coefficients for s in sets]),
                          first.input_names, first.coefficient_names, weights, flags, noise,
-                         roll_gust)
+                         roll_gust, growth)
 
 
 # Lag (samples) of the differences that measure input noise: the sampler's interpolation
@@ -188,6 +206,25 @@ def measured_noise_variance(inputs: np.ndarray, lag: int = NOISE_LAG) -> np.ndar
     """
     x = np.asarray(inputs, dtype=float)
     return _noise_of(_second_differences(x, lag), x.shape[1])
+
+
+def measured_noise_growth(inputs: np.ndarray, lag: int = NOISE_LAG) -> np.ndarray:
+    """How much the noise measurement grows with the lag (n_in,): v(2L) / v(L), dimensionless.
+
+    v(L) is :func:`measured_noise_variance` at lag L. White noise gives 1 at every lag beyond
+    the sampler's interpolation; a signal rough at the sample rate (turbulence moves α, β and V
+    faster than any manoeuvre) adds a part that grows about linearly with the lag, a smooth
+    one (manoeuvres, the excitation) with its cube. So a ratio near 1 says that v(L) is noise;
+    well above it, that v(L) also holds signal and overstates the noise (at most by
+    (r − 1) / (2 − r) of the noise for a ratio r below 2, when the signal's part grows
+    linearly). 1 where neither lag sees anything, inf where only the longer does.
+    """
+    x = np.asarray(inputs, dtype=float)
+    short = measured_noise_variance(x, lag)
+    long = measured_noise_variance(x, 2 * lag)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        return np.where(short > 0.0, long / np.where(short > 0.0, short, 1.0),
+                        np.where(long > 0.0, np.inf, 1.0))
 
 
 def _second_differences(x: np.ndarray, lag: int) -> np.ndarray:
@@ -244,6 +281,7 @@ class Sample:
     stamp_ns: int = -1
     flags: int = 0
     roll_gust: Optional[np.ndarray] = None
+    noise_growth: Optional[np.ndarray] = None
 
     def __post_init__(self) -> None:
         if self.stamp_ns < 0:

@@ -34,7 +34,10 @@ and ``turbulent`` (:data:`TURBULENT`: the ``train`` conditions on another card).
 With ``StudyConfig.roll_gust_correction`` both models' slopes are moved by the roll gust's
 predicted bias where the flight allows it (:mod:`~aero_sysid.identification.roll_gust`; the
 network through ``with_uncertainty(..., correct_roll_gust=True)``, OLS by the same shift), and
-the calibration scores the corrected network with its correction's σ.
+the calibration scores the corrected network with its correction's σ. With
+``StudyConfig.input_noise_correction`` both are moved by the errors-in-variables correction of
+the inputs whose measured noise is white
+(:mod:`~aero_sysid.identification.errors_in_variables`; ``correct_input_noise=True``).
 
 Per-sample coverage on one flight is 0 or 1 wherever the error is steady, which flight-test
 errors mostly are. With ``StudyConfig.repeats`` the training pair is flown that many more
@@ -67,6 +70,7 @@ from aero_sysid.atomic_file import atomic_write_bytes
 from aero_sysid.commands.samples import offline_settings, OfflineSettings
 from aero_sysid.errors import BagError, ConfigError
 from aero_sysid.identification.baselines import OlsModel
+from aero_sysid.identification.errors_in_variables import input_noise_correction
 from aero_sysid.identification.model import AeroModel
 from aero_sysid.identification.roll_gust import roll_gust_bias
 from aero_sysid.identification.training import fit_model, linear_inputs, TrainingConfig
@@ -200,8 +204,10 @@ class StudyConfig:
     flown in turbulence, as a flight-test engineer would (in calm air they are sensor noise
     only, measured: calm-air losses to OLS 4 → 5 with them, figures 0.93x).
     ``roll_gust_correction``: move both models' slopes by the roll gust's predicted bias
-    (module docstring). ``repeats``: fly the training pair this many more times and score the
-    σ across flights (needs ``calibration``).
+    (module docstring). ``input_noise_correction``: move both models' slopes by the
+    errors-in-variables correction of the inputs' measured noise (module docstring).
+    ``repeats``: fly the training pair this many more times and score the σ across flights
+    (needs ``calibration``).
     """
 
     aircraft: tuple[str, ...] = ('pa28', 'c310', '737', 'T37', 'A4', 'DHC6', 'J3Cub')
@@ -215,6 +221,7 @@ class StudyConfig:
     training_turbulence: str = 'moderate'
     gust_inputs: Optional[bool] = None
     roll_gust_correction: bool = False
+    input_noise_correction: bool = False
     repeats: int = 0
 
     def __post_init__(self) -> None:
@@ -269,7 +276,8 @@ class StudyConfig:
                 'alpha_dot': self.alpha_dot, 'calibration': self.calibration,
                 'training_turbulence': self.training_turbulence,
                 'gust_inputs': self.uses_gust_inputs,
-                'roll_gust_correction': self.roll_gust_correction, 'repeats': self.repeats,
+                'roll_gust_correction': self.roll_gust_correction,
+                'input_noise_correction': self.input_noise_correction, 'repeats': self.repeats,
                 'mlp_inputs': {n: self.group(n).mlp_names(self.training) for n in GROUPS},
                 'flights': {n: vars(s) for n, s in self.flights.items()}}
 
@@ -344,7 +352,8 @@ def training_samples(path: Path, settings: OfflineSettings,
                np.stack([coefficients.get(n)[index['truth/coefficients']]
                          for n in group.coefficients], axis=1)]
     # The truth inputs carry none of the measured inputs' noise: it is measured from them.
-    return samples, replace(samples, inputs=columns[0], coefficients=columns[1], input_noise=None)
+    return samples, replace(samples, inputs=columns[0], coefficients=columns[1], input_noise=None,
+                            noise_growth=None)
 
 
 def check_flight(path: Path, settings: OfflineSettings, group: Group) -> Flight:
@@ -480,7 +489,8 @@ def run_aircraft(aircraft: str, folder: Path, config: StudyConfig, *,
             seconds = time.perf_counter() - start
             best, _ = fit_model(perfect, training)
             network = with_uncertainty(network, samples,
-                                       correct_roll_gust=config.roll_gust_correction)
+                                       correct_roll_gust=config.roll_gust_correction,
+                                       correct_input_noise=config.input_noise_correction)
             main = evaluate(Fit(network, ols, report, len(samples)), check)
             ideal = evaluate(Fit(best, ols, report, len(perfect)), check)
             run.figures += figures(aircraft, name, seed, main, ideal)
@@ -502,12 +512,23 @@ def run_aircraft(aircraft: str, folder: Path, config: StudyConfig, *,
 
 
 def _ols(samples: SampleSet, config: StudyConfig) -> OlsModel:
-    """OLS on ``samples``, its slopes moved by the roll gust's bias with the correction."""
+    """OLS on ``samples``, its slopes moved by the corrections the config asks for.
+
+    The roll gust's bias and the inputs' noise: the same shifts ``with_uncertainty`` gives the
+    network.
+    """
     ols = OlsModel.fit(samples)
+    shifted = ols
     gust = roll_gust_bias(samples) if config.roll_gust_correction else None
     if gust is not None and gust.correctable:
-        ols = ols.shifted(gust.shift, gust.centre)
-    return ols
+        shifted = shifted.shifted(gust.shift, gust.centre)
+    if config.input_noise_correction:
+        finite = samples.subset(np.isfinite(samples.inputs).all(axis=1)
+                                & np.isfinite(samples.coefficients).all(axis=1))
+        denoise = input_noise_correction(finite, ols)
+        if denoise.correctable:
+            shifted = shifted.shifted(denoise.shift, denoise.centre)
+    return shifted
 
 
 def _repeat_fit(pair: dict[str, Path], settings: OfflineSettings, group: Group,
@@ -521,7 +542,8 @@ def _repeat_fit(pair: dict[str, Path], settings: OfflineSettings, group: Group,
                   if config.guard == 'flight' else None)
     training = replace(group.training(config.training), seed=repeat)
     network, report = fit_model(samples, training, validation=validation)
-    network = with_uncertainty(network, samples, correct_roll_gust=config.roll_gust_correction)
+    network = with_uncertainty(network, samples, correct_roll_gust=config.roll_gust_correction,
+                               correct_input_noise=config.input_noise_correction)
     return Fit(network, _ols(samples, config), report, len(samples))
 
 

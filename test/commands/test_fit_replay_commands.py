@@ -68,15 +68,17 @@ def test_fit_refuses_an_existing_output_and_bad_options(bag, model):
     assert model.read_bytes() == before
 
 
-def test_fit_refuses_a_roll_gust_correction_without_a_linear_path(bag, tmp_path):
+@pytest.mark.parametrize('option', ['--correct-roll-gust', '--correct-input-noise'])
+def test_fit_refuses_a_slope_correction_without_a_linear_path(bag, tmp_path, option):
     # The correction lives in the linear path's weights; without one, fit says so up front
     # rather than dropping the σ after training.
     params = tmp_path / 'no_linear.yaml'
     params.write_text(PARAMS.read_text().replace(
         '      hidden: [32, 32]\n', '      hidden: [32, 32]\n      linear_path: false\n', 1))
     out = tmp_path / 'model.pt'
-    result = _cli('fit', bag, '--vehicle', params, '--model', out, '--correct-roll-gust')
+    result = _cli('fit', bag, '--vehicle', params, '--model', out, option)
     assert result.returncode == 2 and 'training.linear_path' in result.stderr
+    assert option in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1 and not out.exists()
 
 

@@ -27,8 +27,10 @@ from aero_sysid.commands.samples import offline_settings  # noqa: E402
 from aero_sysid.errors import ConfigError  # noqa: E402
 from aero_sysid.identification.baselines import OlsModel  # noqa: E402
 from aero_sysid.identification.checkpoint import load_model  # noqa: E402
+from aero_sysid.identification.errors_in_variables import white_inputs  # noqa: E402
 from aero_sysid.identification.roll_gust import roll_gust_bias  # noqa: E402
 from aero_sysid.identification.training import fit_model  # noqa: E402
+from aero_sysid.identification.uncertainty import NoiseModel  # noqa: E402
 from aero_sysid.studies import outside_fdm as of  # noqa: E402
 from aero_sysid.studies.rpv_study import evaluate, Fit  # noqa: E402
 from aero_sysid.studies.seed_spread import nrms_difference_standard_error  # noqa: E402
@@ -244,6 +246,47 @@ def test_a_calm_air_training_pair_is_flown_beside_the_turbulent_one(pa28_folder)
     assert before == {n: (pa28_folder / n / 'metadata.yaml').stat().st_mtime_ns
                       for n in ('train', 'validation', 'calm')}
     assert calm.to_dict()['training_turbulence'] == 'none'
+
+
+def test_the_input_noise_correction_takes_calm_air_noise_out_and_leaves_turbulence(pa28_folder,
+                                                                                 tmp_path,
+                                                                                 capsys):
+    calm = replace(SHORT, training_turbulence='none', input_noise_correction=True)
+    paths = of.fly_flights('pa28', pa28_folder, calm)
+    settings = offline_settings(pa28_folder / of.VEHICLE_FILE)
+    group = calm.group('longitudinal')
+    samples = of.training_samples(paths['train'], settings, group)[0]
+    check = of.check_flight(paths['calm'], settings, group)
+    i, j = samples.coefficient_names.index('CL'), samples.input_names.index('alpha')
+    truth = check.reference['CL_alpha']
+    error = {name: float(np.median(np.abs(model.jacobian(check.true_inputs)[:, i, j] - truth)
+                                   / np.abs(truth)))
+             for name, model in (('plain', OlsModel.fit(samples)),
+                                 ('corrected', of._ols(samples, calm)))}
+    # Against JSBSim's own lift slope on the calm check flight: in calm air the sensors' noise
+    # is the inputs' only error, and taking it out cuts least squares' CL_α error by more than
+    # a factor 3 (measured on this 40 s flight, α corrected, V and δt left to the σ: median
+    # relative error 0.219 -> 0.058).
+    assert error['corrected'] < error['plain'] / 3, error
+    # In moderate turbulence the gusts' own fast α and V read as noise at lag 2 (their
+    # measurement grows with the lag), so neither is corrected: the σ keeps their bias.
+    turbulent = of.training_samples(paths['train'].parent / 'train', settings,
+                                    SHORT.group('longitudinal'))[0]
+    white = dict(zip(turbulent.input_names, white_inputs(turbulent)))
+    assert not white['alpha'] and not white['airspeed']
+    assert all(white_inputs(samples)[[samples.input_names.index(n) for n in ('alpha',
+                                                                          'airspeed')]])
+    # fit --correct-input-noise on the calm bag: α's noise is taken out, and fit says which
+    # inputs it left to the σ (V and δt: their noise is over half the variance this flight
+    # gives them).
+    model = tmp_path / 'model.pt'
+    assert cli.main(['fit', str(paths['train']), '--vehicle', str(pa28_folder / of.VEHICLE_FILE),
+                     '--model', str(model), '--hidden', '4', '--ensemble', '1', '--epochs', '5',
+                     '--correct-input-noise']) == 0
+    out = capsys.readouterr().out
+    assert 'slopes corrected for the measured noise of alpha' in out
+    assert 'airspeed' in out.split('slopes corrected for the measured noise of')[1]
+    assert 'alpha' in NoiseModel.from_model(load_model(model)).input_noise_corrected
 
 
 def test_study_config_and_command_refuse_bad_input(tmp_path, capsys):
