@@ -12,7 +12,7 @@ carries the first-order bias −S⁻¹ Σ_n β̂ as a σ instead where the corre
 The correction is only as good as Σ_n. The samples measure it from lag-2 second differences
 (:meth:`~aero_sysid.sampling.samples.SampleSet.noise_variance`), which count as noise any part
 of the signal that is rough at the sample rate: in moderate turbulence the gusts' own α, β and V
-(measured on the JSBSim development aircraft: 3–13 times the same sensors' calm-air value). So
+(measured on the JSBSim development aircraft: 2.5–13 times the same sensors' calm-air value). So
 only the inputs whose measurement does not grow with the lag (:data:`WHITE_GROWTH`,
 :func:`~aero_sysid.sampling.samples.measured_noise_growth`) are corrected; the others keep
 their bias in the σ. Where the noise takes most of a direction of the inputs

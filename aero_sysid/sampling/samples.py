@@ -89,8 +89,7 @@ class SampleSet:
                              f'({len(self.input_names)},)')
         n_in = len(self.input_names)
         if self.noise_growth is not None and np.shape(self.noise_growth) != (n_in,):
-            raise ValueError(f'noise_growth shape {np.shape(self.noise_growth)} != '
-                             f'({len(self.input_names)},)')
+            raise ValueError(f'noise_growth shape {np.shape(self.noise_growth)} != ({n_in},)')
         if self.roll_gust is not None and np.shape(self.roll_gust) != (n, len(EXPOSURE_COLUMNS)):
             raise ValueError(f'roll_gust shape {np.shape(self.roll_gust)} != '
                              f'({n}, {len(EXPOSURE_COLUMNS)})')
