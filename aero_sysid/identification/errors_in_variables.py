@@ -79,9 +79,11 @@ def white_inputs(samples: SampleSet) -> np.ndarray:
     return samples.input_noise_growth() <= WHITE_GROWTH
 
 
-def _condition(spread: np.ndarray, noise: np.ndarray) -> float:
-    """Smallest eigenvalue of S^-1/2 (S − λ Σ_n) S^-1/2 at λ the larger of NOISE_SCALES."""
-    root = np.linalg.cholesky(spread)
+def _condition(root: np.ndarray, noise: np.ndarray) -> float:
+    """Smallest eigenvalue of S^-1/2 (S − λ Σ_n) S^-1/2, λ the larger of NOISE_SCALES.
+
+    ``root``: the Cholesky factor L of S; ``noise``: Σ_n's diagonal.
+    """
     whitened = np.linalg.solve(root, np.linalg.solve(root, np.diag(noise)).T)  # L⁻¹ Σ_n L⁻ᵀ
     return 1.0 - max(NOISE_SCALES) * float(np.max(np.linalg.eigvalsh(whitened)))
 
@@ -99,10 +101,11 @@ def input_noise_correction(s: SampleSet, ols: OlsModel) -> InputNoiseCorrection:
     spread = s.input_spread()
     share = measured / np.diag(spread)
     corrected = white & (measured > 0.0)
-    condition = _condition(spread, np.where(corrected, measured, 0.0))
+    root = np.linalg.cholesky(spread)
+    condition = _condition(root, np.where(corrected, measured, 0.0))
     while corrected.any() and condition < MIN_CONDITION:
         corrected[np.argmax(np.where(corrected, share, -np.inf))] = False
-        condition = _condition(spread, np.where(corrected, measured, 0.0))
+        condition = _condition(root, np.where(corrected, measured, 0.0))
     centre = s.inputs.mean(axis=0)
     if not corrected.any():
         zero = np.zeros_like(ols.theta[:, 1:])
