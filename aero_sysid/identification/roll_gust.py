@@ -115,8 +115,7 @@ def roll_gust_bias(samples: SampleSet) -> Optional[RollGustBias]:
     """
     if not _has_roll_gust(samples):           # no least-squares fit for nothing to say
         return None
-    s = samples.subset(np.isfinite(samples.inputs).all(axis=1)
-                       & np.isfinite(samples.coefficients).all(axis=1))
+    s = samples.finite()
     return solve(s, OlsModel.fit(s), s.input_spread())
 
 

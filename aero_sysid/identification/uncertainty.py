@@ -183,8 +183,7 @@ def _slope_check(model: AeroModel,
 
 def _model_samples(model: AeroModel, samples: SampleSet) -> SampleSet:
     """The model's inputs and coefficients of ``samples``, rows with a non-finite value dropped."""
-    s = samples.select(model.input_names, model.output_names)
-    return s.subset(np.isfinite(s.inputs).all(axis=1) & np.isfinite(s.coefficients).all(axis=1))
+    return samples.select(model.input_names, model.output_names).finite()
 
 
 def _noise_model(model: AeroModel, s: SampleSet, correct_input_noise: bool

@@ -145,6 +145,11 @@ class SampleSet:
         centred = self.inputs - self.inputs.mean(axis=0)
         return centred.T @ centred / len(self)
 
+    def finite(self) -> 'SampleSet':
+        """The samples whose inputs and coefficients are all finite."""
+        return self.subset(np.isfinite(self.inputs).all(axis=1)
+                           & np.isfinite(self.coefficients).all(axis=1))
+
     def subset(self, index: np.ndarray) -> 'SampleSet':
         """The samples at a boolean mask or integer index array."""
         return replace(self, stamps=self.stamps[index], inputs=self.inputs[index],
@@ -280,7 +285,6 @@ class Sample:
     stamp_ns: int = -1
     flags: int = 0
     roll_gust: Optional[np.ndarray] = None
-    noise_growth: Optional[np.ndarray] = None
 
     def __post_init__(self) -> None:
         if self.stamp_ns < 0:

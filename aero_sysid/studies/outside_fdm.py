@@ -522,10 +522,8 @@ def _ols(samples: SampleSet, config: StudyConfig) -> OlsModel:
     gust = roll_gust_bias(samples) if config.roll_gust_correction else None
     if gust is not None and gust.correctable:
         shifted = shifted.shifted(gust.shift, gust.centre)
-    if config.input_noise_correction:
-        finite = samples.subset(np.isfinite(samples.inputs).all(axis=1)
-                                & np.isfinite(samples.coefficients).all(axis=1))
-        denoise = input_noise_correction(finite, ols)
+    if config.input_noise_correction:      # samples OLS could fit are finite
+        denoise = input_noise_correction(samples, ols)
         if denoise.correctable:
             shifted = shifted.shifted(denoise.shift, denoise.centre)
     return shifted
